@@ -1,0 +1,225 @@
+"""Spiking neurons: the spike function with its pseudo-gradient, LIF, the 2nd-order dynamic
+neuron (DN) with fixed or learnable parameters, and `simulate()` for analysis.
+
+Every neuron step is a pure function ``(synaptic input, state) -> (spikes, new state)``; modules
+only hold parameters, never state between calls. Shapes: the synaptic input ``x`` and every state
+tensor share one shape (``[..., N]``); DN parameters broadcast against it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+#: Dynamic-neuron parameters (theta_v, theta_u, theta_r, theta_s) pre-learned on Ant in the paper.
+THETA_STAR: tuple[float, float, float, float] = (-0.172, 0.529, 0.021, 0.132)
+
+#: Ranges of the uniform random initialisation of the learnable DN, per parameter. They bracket
+#: theta* widely, keep theta_u > 0 (U decays) and theta_s >= 0 (a spike raises U).
+LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
+    "theta_v": (-0.5, 0.2),
+    "theta_u": (0.2, 0.9),
+    "theta_r": (-0.2, 0.2),
+    "theta_s": (0.0, 0.4),
+}
+
+NEURON_KINDS = ("dn", "lif", "dn-learnable")
+
+
+class _RectSpike(torch.autograd.Function):
+    """Heaviside spike ``O = V > V_th`` whose gradient is the paper's rectangular pseudo-gradient
+    (Eq. 11): ``z(V) = 1 if |V - V_th| < w else 0``."""
+
+    @staticmethod
+    def forward(ctx, v: Tensor, threshold: float, window: float) -> Tensor:
+        ctx.save_for_backward(v)
+        ctx.threshold, ctx.window = threshold, window
+        return (v > threshold).to(v.dtype)
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        (v,) = ctx.saved_tensors
+        inside = (v - ctx.threshold).abs() < ctx.window
+        return grad_out * inside.to(grad_out.dtype), None, None
+
+
+def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5) -> Tensor:
+    """Spikes ``(v > threshold)`` as floats, with gradient 1 where ``|v - threshold| < window``."""
+    return _RectSpike.apply(v, threshold, window)
+
+
+class LIFState(NamedTuple):
+    current: Tensor
+    v: Tensor
+    spikes: Tensor
+
+
+class DNState(NamedTuple):
+    current: Tensor
+    v: Tensor
+    u: Tensor
+    spikes: Tensor
+
+
+def lif_step(
+    x: Tensor,
+    state: LIFState,
+    current_decay: float = 0.5,
+    voltage_decay: float = 0.75,
+    threshold: float = 0.5,
+    window: float = 0.5,
+) -> tuple[Tensor, LIFState]:
+    """One LIF timestep (PopSAN): charge, leak with reset, fire.
+
+    ``C = d_c C + x``; ``V = d_v V (1 - O) + C``; ``O = V > V_th``.
+    """
+    c = current_decay * state.current + x
+    v = voltage_decay * state.v * (1.0 - state.spikes) + c
+    o = spike(v, threshold, window)
+    return o, LIFState(c, v, o)
+
+
+def dn_step(
+    x: Tensor,
+    state: DNState,
+    theta: Tensor | tuple[float, float, float, float] = THETA_STAR,
+    current_decay: float = 0.5,
+    threshold: float = 0.5,
+    window: float = 0.5,
+) -> tuple[Tensor, DNState]:
+    """One timestep of the 2nd-order dynamic neuron, Algorithm 1 lines 7-14 in order.
+
+    ``theta`` is the 4-tuple (theta_v, theta_u, theta_r, theta_s), or a tensor of shape
+    ``[4, ...]`` whose trailing shape broadcasts against ``x`` (one theta per neuron).
+    """
+    theta_v, theta_u, theta_r, theta_s = theta[0], theta[1], theta[2], theta[3]
+    o_prev = state.spikes
+    c = current_decay * state.current + x  # C_t = d_c C_{t-1} + W O^{l-1}_t + b
+    v = state.v * (1.0 - o_prev) + o_prev * theta_r  # reset to theta_r after a spike
+    u = state.u + o_prev * theta_s  # U jumps by theta_s after a spike
+    dv = v * v - v - u + c  # V_delta = V^2 - V - U + C   (Eq. 7)
+    du = theta_v * v - theta_u * u  # U_delta = theta_v V - theta_u U   (Eq. 8)
+    v = v + dv
+    u = u + du
+    o = spike(v, threshold, window)  # O_t = V_t > V_th
+    return o, DNState(c, v, u, o)
+
+
+class LIF(nn.Module):
+    """Current-based LIF neurons; no trainable parameters."""
+
+    kind = "lif"
+
+    def __init__(
+        self,
+        current_decay: float = 0.5,
+        voltage_decay: float = 0.75,
+        threshold: float = 0.5,
+        window: float = 0.5,
+    ) -> None:
+        super().__init__()
+        self.current_decay, self.voltage_decay = current_decay, voltage_decay
+        self.threshold, self.window = threshold, window
+
+    def initial_state(self, like: Tensor) -> LIFState:
+        z = torch.zeros_like(like)
+        return LIFState(z, z, z)
+
+    def step(self, x: Tensor, state: LIFState) -> tuple[Tensor, LIFState]:
+        return lif_step(x, state, self.current_decay, self.voltage_decay, self.threshold, self.window)
+
+
+class DN(nn.Module):
+    """2nd-order dynamic neurons with one fixed theta for all neurons (the paper's theta*)."""
+
+    kind = "dn"
+
+    def __init__(
+        self,
+        theta: tuple[float, float, float, float] = THETA_STAR,
+        current_decay: float = 0.5,
+        threshold: float = 0.5,
+        window: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if len(theta) != 4:
+            raise ValueError(f"theta must be (theta_v, theta_u, theta_r, theta_s), got {theta!r}")
+        self.theta = tuple(float(t) for t in theta)
+        self.current_decay, self.threshold, self.window = current_decay, threshold, window
+
+    def initial_state(self, like: Tensor) -> DNState:
+        z = torch.zeros_like(like)
+        return DNState(z, z, z, z)
+
+    def thetas(self) -> Tensor | tuple[float, ...]:
+        return self.theta
+
+    def step(self, x: Tensor, state: DNState) -> tuple[Tensor, DNState]:
+        return dn_step(x, state, self.thetas(), self.current_decay, self.threshold, self.window)
+
+
+class LearnableDN(DN):
+    """Dynamic neurons with one trainable (theta_v, theta_u, theta_r, theta_s) per neuron, for the
+    pre-learning of the paper's section "Pre-learning of the dynamic parameters".
+
+    ``theta_param`` has shape ``[E, 4, N]``: seed, parameter, neuron. It is drawn uniformly in
+    :data:`LEARNABLE_THETA_INIT`, from each seed's own generator.
+    """
+
+    kind = "dn-learnable"
+
+    def __init__(
+        self,
+        size: int,
+        generators: list[torch.Generator],
+        current_decay: float = 0.5,
+        threshold: float = 0.5,
+        window: float = 0.5,
+    ) -> None:
+        super().__init__(THETA_STAR, current_decay, threshold, window)
+        lo = torch.tensor([r[0] for r in LEARNABLE_THETA_INIT.values()]).unsqueeze(-1)
+        hi = torch.tensor([r[1] for r in LEARNABLE_THETA_INIT.values()]).unsqueeze(-1)
+        draws = torch.stack([torch.rand(4, size, generator=g) for g in generators])
+        self.theta_param = nn.Parameter(lo + (hi - lo) * draws)  # [E, 4, N]
+
+    def thetas(self) -> Tensor:
+        """``[4, E, 1, N]``: broadcasts against layer tensors ``[E, B, N]``."""
+        return self.theta_param.transpose(0, 1).unsqueeze(2)
+
+
+def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:
+    """Run one neuron type on a given synaptic input, for analysis and figures.
+
+    Args:
+        kind: ``"lif"`` or ``"dn"``.
+        x: synaptic input ``W x + b`` per timestep, shape ``[T]`` or ``[T, N]``.
+        params: ``current_decay``, ``threshold``, ``window`` (both); ``voltage_decay`` (lif);
+            ``theta`` (dn, a 4-tuple).
+
+    Returns:
+        ``"current"``, ``"v"`` (after the step's update, before the next reset), ``"spikes"``, and
+        ``"u"`` for dn; each shaped like ``x``. State starts at zero.
+    """
+    allowed = {"lif": {"current_decay", "voltage_decay", "threshold", "window"},
+               "dn": {"current_decay", "threshold", "window", "theta"}}
+    if kind not in allowed:
+        raise ValueError(f"unknown neuron kind {kind!r}; allowed: 'lif', 'dn'")
+    unknown = set(params) - allowed[kind]
+    if unknown:
+        raise ValueError(f"unknown parameters {sorted(unknown)} for {kind!r}; allowed: {sorted(allowed[kind])}")
+    xs = torch.as_tensor(np.asarray(x, dtype=np.float64))
+    if xs.ndim not in (1, 2):
+        raise ValueError(f"x must have shape [T] or [T, N], got {tuple(xs.shape)}")
+    neuron = LIF(**params) if kind == "lif" else DN(**params)
+    state = neuron.initial_state(xs[0])
+    fields = state._fields
+    trace: dict[str, list[Tensor]] = {f: [] for f in fields}
+    with torch.no_grad():
+        for t in range(xs.shape[0]):
+            _, state = neuron.step(xs[t], state)
+            for f in fields:
+                trace[f].append(getattr(state, f))
+    return {f: torch.stack(v).numpy() for f, v in trace.items()}

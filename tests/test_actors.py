@@ -1,0 +1,118 @@
+"""The paper's actors: shapes, bounds, parameter counts, seeds, gradients, the fast paths."""
+
+import pytest
+import torch
+
+from mdcsan.actors import ACTORS, make_actor, select_member
+from mdcsan.coding import CODINGS
+
+OBS, ACT = 11, 3
+
+
+def n_params(actor):
+    return sum(p.numel() for p in actor.parameters())
+
+
+@pytest.mark.parametrize("name", list(ACTORS))
+def test_shapes_and_bounds(name):
+    actor = make_actor(name, OBS, ACT, act_limit=2.0, seeds=(0, 1))
+    obs = torch.randn(2, 6, OBS) * 3
+    act = actor(obs)
+    assert act.shape == (2, 6, ACT)
+    assert act.abs().max() <= 2.0
+
+
+def test_sizes_follow_design():
+    # DESIGN.md section 2: hidden 256, 256; J = 10 per state dim; M * 10 output neurons
+    dan = make_actor("dan", OBS, ACT)
+    assert n_params(dan) == (OBS * 256 + 256) + (256 * 256 + 256) + (256 * ACT + ACT)
+    san = make_actor("mdc-san", OBS, ACT)
+    enc = 2 * OBS * 10
+    layers = (OBS * 10 * 256 + 256) + (256 * 256 + 256) + (256 * ACT * 10 + ACT * 10)
+    assert n_params(san) == enc + layers + (ACT * 10 + ACT)
+    assert san.timesteps == 5
+    assert make_actor("pop-dan", OBS, ACT).default_lr == 1e-3 and san.default_lr == 1e-4
+
+
+@pytest.mark.parametrize("obs_dim,act_dim", [(11, 3), (105, 8), (17, 6)])
+def test_pop_dan_has_exactly_mdc_san_parameters(obs_dim, act_dim):
+    assert n_params(make_actor("pop-dan", obs_dim, act_dim)) == n_params(make_actor("mdc-san", obs_dim, act_dim))
+
+
+@pytest.mark.parametrize("name,options", [("dan", {}), ("pop-dan", {}), ("mdc-san", {}), ("lif-san", {}),
+                                          ("mdc-san", {"neuron": "dn-learnable"})])
+def test_member_k_equals_one_seed_actor(name, options):
+    many = make_actor(name, OBS, ACT, seeds=(4, 7, 9), **options)
+    obs = torch.randn(3, 5, OBS)
+    out = many(obs)
+    for k, seed in enumerate((4, 7, 9)):
+        one = make_actor(name, OBS, ACT, seeds=(seed,), **options)
+        for (n1, p1), (n2, p2) in zip(one.named_parameters(), many.named_parameters()):
+            assert n1 == n2
+            assert torch.equal(p1[0], p2[k]), n1
+        assert torch.equal(one(obs[k:k + 1])[0], out[k])
+        sel = select_member(many, k)
+        assert torch.equal(sel(obs[k:k + 1])[0], out[k])
+    assert not torch.equal(out[0], out[1])
+
+
+@pytest.mark.parametrize("coding", CODINGS)
+@pytest.mark.parametrize("neuron", ["dn", "lif", "dn-learnable"])
+def test_layer_major_forward_equals_algorithm_1(coding, neuron):
+    actor = make_actor("mdc-san", OBS, ACT, seeds=(0, 1), coding=coding, neuron=neuron)
+    obs = torch.randn(2, 8, OBS)
+    fast = actor.forward_with_stats(obs, generator=torch.Generator().manual_seed(3))[0]
+    plain = actor.forward_stepwise(obs, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
+
+
+def test_pop_coding_computes_layer_one_once():
+    actor = make_actor("mdc-san", OBS, ACT)
+    calls = []
+    actor.layers[0].register_forward_hook(lambda m, i, o: calls.append(i[0].shape))
+    actor(torch.randn(1, 4, OBS))
+    assert calls == [torch.Size([1, 4, OBS * 10])]
+    calls.clear()
+    actor.forward_stepwise(torch.randn(1, 4, OBS))
+    assert len(calls) == 5
+
+
+@pytest.mark.parametrize("name,options", [("dan", {}), ("pop-dan", {}), ("mdc-san", {}), ("lif-san", {}),
+                                          *[("mdc-san", {"coding": c}) for c in CODINGS[1:]],
+                                          ("mdc-san", {"neuron": "dn-learnable"})])
+def test_gradients_reach_every_parameter(name, options):
+    torch.manual_seed(0)
+    actor = make_actor(name, OBS, ACT, seeds=(0, 1), **options)
+    obs = torch.randn(2, 64, OBS)
+    actor(obs).pow(2).sum().backward()
+    for n, p in actor.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, n
+        assert (p.grad.flatten(1).abs().sum(1) > 0).all(), f"{n}: some seed got no gradient"
+    if options.get("coding", "pop") != "poi" and name != "dan":
+        assert actor.encoder.mu.grad.abs().sum() > 0 and actor.encoder.sigma.grad.abs().sum() > 0
+
+
+def test_bad_input_names_allowed_values():
+    with pytest.raises(ValueError, match="dan, pop-dan, mdc-san, lif-san"):
+        make_actor("sac", OBS, ACT)
+    with pytest.raises(ValueError, match="pop, pop-det"):
+        make_actor("mdc-san", OBS, ACT, coding="rate")
+    with pytest.raises(ValueError, match="dn, lif"):
+        make_actor("mdc-san", OBS, ACT, neuron="izhikevich")
+    with pytest.raises(ValueError, match="timestep"):
+        make_actor("mdc-san", OBS, ACT, timestepz=4)
+    actor = make_actor("mdc-san", OBS, ACT, seeds=(0, 1))
+    with pytest.raises(ValueError, match=r"\[2, B, 11\]"):
+        actor(torch.zeros(2, 4, 12))
+    with pytest.raises(ValueError, match=r"\[2, B, 11\]"):
+        actor(torch.zeros(4, 11))
+
+
+def test_options_are_used():
+    actor = make_actor("lif-san", OBS, ACT, timesteps=3, pop_size=4, out_pop_size=6, hidden_sizes=(32,),
+                       coding="pop-det", det_threshold=0.999)
+    assert actor.encoder.mu.shape == (1, OBS, 4)
+    assert [l.weight.shape[1:] for l in actor.layers] == [(OBS * 4, 32), (32, ACT * 6)]
+    assert actor.timesteps == 3 and actor.options["neuron"] == "lif"
+    rebuilt = make_actor(actor.name, OBS, ACT, **actor.options)
+    assert n_params(rebuilt) == n_params(actor)
