@@ -54,8 +54,8 @@ class Actor(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def forward_with_stats(self, obs: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        """Actions ``[E, B, act_dim]`` and per-seed firing rates ``{layer: [E]}`` (empty for
-        non-spiking actors)."""
+        """Actions ``[E, B, act_dim]`` and firing rates ``{layer: [E, B]}`` (spikes per neuron and
+        timestep, per sample; empty for non-spiking actors)."""
 
 
 class DAN(Actor):
@@ -185,12 +185,12 @@ class SpikingActor(Actor):
             syn, constant = self.layers[0](a), True
         else:
             spikes = spike_trains(a, self.coding, t, self.det_threshold, generator)
-            stats["input"] = spikes.detach().mean(dim=(1, 2, 3))
+            stats["input"] = spikes.detach().mean(dim=(1, 3))
             syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
             constant = False
         for i, neuron in enumerate(self.neurons):
             spikes = self._run_layer(neuron, syn, constant)
-            stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 2, 3))
+            stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
                 syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
                 constant = False

@@ -44,8 +44,9 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(uniform_((in_features, out_features), bound, generators))
         self.bias = nn.Parameter(uniform_((1, out_features), bound, generators))
 
-    def forward(self, x: Tensor) -> Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:
+        """``x [e, B, in]`` -> ``[e, B, out]`` with the members selected by ``members``."""
+        return torch.baddbmm(self.bias[members], x, self.weight[members])
 
 
 class EnsembleMLP(nn.Module):
@@ -58,9 +59,9 @@ class EnsembleMLP(nn.Module):
             EnsembleLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:])
         )
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:
         for i, layer in enumerate(self.layers):
-            x = layer(x)
+            x = layer(x, members)
             if i < len(self.layers) - 1:
                 x = torch.relu(x)
         return x

@@ -1,0 +1,8 @@
+"""mdcsan: spiking actor networks for deep reinforcement learning (MDC-SAN, AAAI 2022)."""
+
+__version__ = "0.1.0"
+
+from . import evaluate  # noqa: E402
+from .runs import load_policy  # noqa: E402
+
+__all__ = ["load_policy", "__version__"]

@@ -1,0 +1,155 @@
+"""Making and checking Gymnasium tasks, one per seed, and saving their state for exact resume."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.registration import parse_env_id
+
+from .errors import UserError
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What the learner needs to know of a task. Actions are produced in [-1, 1]^act_dim and
+    mapped affinely onto ``[act_low, act_high]``."""
+
+    env_id: str
+    obs_dim: int
+    act_dim: int
+    act_low: np.ndarray
+    act_high: np.ndarray
+    max_episode_steps: int | None
+
+    def to_env_action(self, a: np.ndarray) -> np.ndarray:
+        """Map actions in [-1, 1] (shape [..., act_dim]) onto the task's bounds."""
+        a = np.clip(a, -1.0, 1.0)
+        return (self.act_low + (a + 1.0) * 0.5 * (self.act_high - self.act_low)).astype(np.float32)
+
+
+def _latest_version(name: str, namespace: str | None) -> str | None:
+    versions = []
+    for env_id in gym.registry:
+        ns, n, v = parse_env_id(env_id)
+        if n == name and ns == namespace and v is not None:
+            versions.append(v)
+    if not versions:
+        return None
+    prefix = f"{namespace}/" if namespace else ""
+    return f"{prefix}{name}-v{max(versions)}"
+
+
+def make_env(env_id: str, render_mode: str | None = None) -> gym.Env:
+    """``gym.make(env_id)`` with errors that say what to use instead.
+
+    Raises:
+        UserError: unknown id; a retired version (the message names the maintained one); a task
+            whose spaces are not a Box observation and a bounded Box action.
+    """
+    try:
+        ns, name, version = parse_env_id(env_id)
+    except gym.error.Error as err:
+        raise UserError(f"{env_id!r} is not a Gymnasium task id (expected e.g. 'Hopper-v5'): {err}") from None
+    latest = _latest_version(name, ns)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            env = gym.make(env_id, render_mode=render_mode)
+    except (gym.error.Error, ImportError, gym.error.DependencyNotInstalled) as err:
+        if latest is not None and latest != env_id:
+            raise UserError(
+                f"{env_id} is a retired version that cannot run here ({err}); use the maintained {latest} instead"
+            ) from None
+        raise UserError(f"cannot make task {env_id!r}: {err}") from None
+    check_spaces(env, env_id)
+    return env
+
+
+def check_spaces(env: gym.Env, env_id: str) -> None:
+    obs, act = env.observation_space, env.action_space
+    if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation")
+    if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
+        raise UserError(f"{env_id} has action space {act}; mdcsan needs a 1-D Box (continuous) action")
+    if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
+        raise UserError(f"{env_id} has an unbounded action space {act}; mdcsan needs finite action bounds")
+
+
+def task_spec(env: gym.Env, env_id: str) -> TaskSpec:
+    spec = env.spec
+    return TaskSpec(
+        env_id=env_id,
+        obs_dim=int(env.observation_space.shape[0]),
+        act_dim=int(env.action_space.shape[0]),
+        act_low=env.action_space.low.astype(np.float64),
+        act_high=env.action_space.high.astype(np.float64),
+        max_episode_steps=spec.max_episode_steps if spec is not None else None,
+    )
+
+
+def make_envs(env_id: str, n: int) -> tuple[list[gym.Env], TaskSpec]:
+    """``n`` independent copies of a task and its spec. Seeding happens at the first reset."""
+    envs = [make_env(env_id) for _ in range(n)]
+    return envs, task_spec(envs[0], env_id)
+
+
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            return e
+        e = e.env
+    return None
+
+
+def get_env_state(env: gym.Env) -> dict | None:
+    """The task's full state (simulator state, elapsed steps, random generator), or ``None`` when
+    this kind of task cannot be saved. MuJoCo tasks save their integration state (positions,
+    velocities, actuator state, warm start); other tasks save a copy of their ``state``."""
+    base = env.unwrapped
+    state: dict = {"np_random": copy.deepcopy(base.np_random.bit_generator.state)}
+    limit = _time_limit(env)
+    state["elapsed_steps"] = limit._elapsed_steps if limit is not None else None
+    if hasattr(base, "model") and hasattr(base, "data"):
+        import mujoco
+
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        buf = np.empty(mujoco.mj_stateSize(base.model, kind), dtype=np.float64)
+        mujoco.mj_getState(base.model, base.data, buf, kind)
+        state["mujoco"] = buf.tolist()
+    elif hasattr(base, "state") and not callable(base.state):
+        state["state"] = np.asarray(base.state, dtype=np.float64).tolist()
+        if hasattr(base, "last_u"):
+            state["last_u"] = None if base.last_u is None else float(np.asarray(base.last_u).reshape(-1)[0])
+    else:
+        return None
+    return state
+
+
+def set_env_state(env: gym.Env, state: dict) -> None:
+    """Restore what :func:`get_env_state` saved into a task that has been reset once."""
+    base = env.unwrapped
+    base.np_random.bit_generator.state = state["np_random"]
+    limit = _time_limit(env)
+    if limit is not None:
+        limit._elapsed_steps = state["elapsed_steps"]
+    if "mujoco" in state:
+        import mujoco
+
+        buf = np.asarray(state["mujoco"], dtype=np.float64)
+        mujoco.mj_setState(base.model, base.data, buf, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(base.model, base.data)
+    else:
+        base.state = np.asarray(state["state"], dtype=np.float64)
+        if "last_u" in state:
+            base.last_u = state["last_u"]
+
+
+def reset_all(envs: Sequence[gym.Env], seeds: Sequence[int | None]) -> np.ndarray:
+    """Reset every task (seeded where a seed is given); observations ``[n, obs_dim]``."""
+    return np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)]).astype(np.float64)

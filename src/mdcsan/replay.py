@@ -1,0 +1,148 @@
+"""Replay storage, one store per seed in tensors on the training device, and running observation
+statistics.
+
+Observations are stored once: the store is a ring of slots per seed, each holding one raw
+observation and, if a transition starts there, its action, reward and termination flag. The next
+observation of the transition in slot i is the observation in slot i + 1. When an episode ends,
+its final observation takes a slot of its own that starts no transition, and the first observation
+of the next episode takes the slot after it. So one transition costs one observation, not two.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+#: The normalisation epsilon of PopSAN (float32 machine epsilon).
+NORM_EPS = float(np.finfo(np.float32).eps)
+
+
+class RunningNorm:
+    """Per-seed running mean and variance of observations (parallel Welford update, float64).
+
+    ``normalize(obs)``: ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` for ``obs``
+    ``[E, ..., obs_dim]``.
+    """
+
+    def __init__(self, n_seeds: int, obs_dim: int, device: torch.device | str = "cpu", clip: float = 3.0,
+                 eps: float = NORM_EPS) -> None:
+        self.count = torch.zeros(n_seeds, 1, dtype=torch.float64, device=device)
+        self.mean = torch.zeros(n_seeds, obs_dim, dtype=torch.float64, device=device)
+        self.m2 = torch.zeros(n_seeds, obs_dim, dtype=torch.float64, device=device)
+        self.clip, self.eps = clip, eps
+        self._cache: tuple[Tensor, Tensor] | None = None
+
+    @property
+    def var(self) -> Tensor:
+        """``[E, obs_dim]``; 1 before any data."""
+        return torch.where(self.count > 0, self.m2 / self.count.clamp(min=1), torch.ones_like(self.m2))
+
+    def update(self, obs: Tensor, mask: Tensor | None = None) -> None:
+        """Add one observation per seed, ``[E, obs_dim]``; only for seeds where ``mask [E]`` is
+        True when a mask is given."""
+        obs = obs.to(torch.float64)
+        w = torch.ones_like(self.count) if mask is None else mask.to(torch.float64).unsqueeze(1)
+        self.count += w
+        delta = (obs - self.mean) * w
+        self.mean += delta / self.count.clamp(min=1)
+        self.m2 += delta * (obs - self.mean)
+        self._cache = None
+
+    def _scale(self) -> tuple[Tensor, Tensor]:
+        if self._cache is None:
+            mean = self.mean.to(torch.float32)
+            inv_std = torch.rsqrt(self.var + self.eps).to(torch.float32)
+            self._cache = (mean, inv_std)
+        return self._cache
+
+    def normalize(self, obs: Tensor) -> Tensor:
+        mean, inv_std = self._scale()
+        shape = (mean.shape[0],) + (1,) * (obs.ndim - 2) + (mean.shape[1],)
+        return ((obs - mean.view(shape)) * inv_std.view(shape)).clamp(-self.clip, self.clip)
+
+    def state_dict(self) -> dict[str, Tensor]:
+        return {"count": self.count.cpu(), "mean": self.mean.cpu(), "m2": self.m2.cpu()}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        for k in ("count", "mean", "m2"):
+            getattr(self, k).copy_(state[k])
+        self._cache = None
+
+
+class ReplayStore:
+    """E independent ring stores of ``capacity`` slots each.
+
+    Tensors: ``obs [E, C, obs_dim]`` (raw, float32), ``act [E, C, act_dim]`` (in [-1, 1]),
+    ``rew [E, C]``, ``term [E, C]`` (1 where the transition ended by termination), ``starts [E, C]``
+    (True where a transition starts). ``head [E]`` is the slot of each seed's current observation.
+    """
+
+    def __init__(self, n_seeds: int, obs_dim: int, act_dim: int, capacity: int,
+                 device: torch.device | str = "cpu") -> None:
+        if capacity < 2:
+            raise ValueError(f"capacity must be at least 2 slots, got {capacity}")
+        self.n_seeds, self.capacity, self.device = n_seeds, capacity, torch.device(device)
+        self.obs = torch.zeros(n_seeds, capacity, obs_dim, dtype=torch.float32, device=device)
+        self.act = torch.zeros(n_seeds, capacity, act_dim, dtype=torch.float32, device=device)
+        self.rew = torch.zeros(n_seeds, capacity, dtype=torch.float32, device=device)
+        self.term = torch.zeros(n_seeds, capacity, dtype=torch.float32, device=device)
+        self.starts = torch.zeros(n_seeds, capacity, dtype=torch.bool, device=device)
+        self.head = torch.zeros(n_seeds, dtype=torch.long, device=device)
+        self.written = torch.zeros(n_seeds, dtype=torch.long, device=device)  # slots ever written
+        self._rows = torch.arange(n_seeds, device=device)
+
+    def begin(self, obs: Tensor, seeds_mask: Tensor | None = None) -> None:
+        """Store the first observation of an episode ``[E, obs_dim]`` in the next slot of the
+        seeds in ``seeds_mask`` (all seeds when None)."""
+        rows = self._rows if seeds_mask is None else self._rows[seeds_mask]
+        if self.written.sum() > 0:
+            self.head[rows] = (self.head[rows] + 1) % self.capacity
+        self._put_obs(rows, obs if seeds_mask is None else obs[seeds_mask])
+
+    def _put_obs(self, rows: Tensor, obs: Tensor) -> None:
+        h = self.head[rows]
+        self.obs[rows, h] = obs.to(torch.float32)
+        self.starts[rows, h] = False
+        self.written[rows] += 1
+
+    def add(self, act: Tensor, rew: Tensor, term: Tensor, next_obs: Tensor) -> None:
+        """One transition per seed from the current slot: actions ``[E, act_dim]``, rewards,
+        terminations ``[E]``, next observations ``[E, obs_dim]``."""
+        h = self.head
+        self.act[self._rows, h] = act.to(torch.float32)
+        self.rew[self._rows, h] = rew.to(torch.float32)
+        self.term[self._rows, h] = term.to(torch.float32)
+        self.starts[self._rows, h] = True
+        self.head = (h + 1) % self.capacity
+        self._put_obs(self._rows, next_obs)
+
+    def size(self) -> Tensor:
+        """Transitions stored per seed, ``[E]``."""
+        return self.starts.sum(dim=1)
+
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """``batch_size`` transitions per seed, uniformly over each seed's stored transitions
+        (rejection sampling over slots). Returns raw ``obs``/``next_obs`` ``[E, B, obs_dim]``,
+        ``act`` ``[E, B, act_dim]``, ``rew`` and ``term`` ``[E, B]``."""
+        if int(self.size().min()) == 0:
+            raise RuntimeError("cannot sample from an empty replay store")
+        filled = torch.clamp(self.written, max=self.capacity).unsqueeze(1)
+        chosen = torch.empty(self.n_seeds, batch_size, dtype=torch.long, device=self.device)
+        missing = torch.ones(self.n_seeds, batch_size, dtype=torch.bool, device=self.device)
+        while bool(missing.any()):
+            cand = (torch.rand(self.n_seeds, batch_size, generator=generator, device=self.device) * filled).long()
+            ok = self.starts.gather(1, cand) & missing
+            chosen = torch.where(ok, cand, chosen)
+            missing &= ~ok
+        nxt = (chosen + 1) % self.capacity
+        rows = self._rows.unsqueeze(1)
+        return {"obs": self.obs[rows, chosen], "next_obs": self.obs[rows, nxt], "act": self.act[rows, chosen],
+                "rew": self.rew[rows, chosen], "term": self.term[rows, chosen]}
+
+    def state_dict(self) -> dict[str, Tensor]:
+        return {k: getattr(self, k).cpu() for k in ("obs", "act", "rew", "term", "starts", "head", "written")}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        for k, v in state.items():
+            getattr(self, k).copy_(v)

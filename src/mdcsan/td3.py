@@ -1,0 +1,88 @@
+"""The TD3 update (Fujimoto et al. 2018) for E seeds at once.
+
+Every loss is the sum over seeds of that seed's mean loss, so no seed's gradient depends on another
+seed's data, and Adam (elementwise) keeps the seeds independent (DESIGN.md section 4).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from .replay import RunningNorm
+
+
+@dataclass
+class TD3Config:
+    gamma: float = 0.99
+    tau: float = 0.005
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+
+
+class TD3:
+    """Actor, twin critics, their targets and optimisers. Actions live in [-1, 1]."""
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, norm: RunningNorm, config: TD3Config) -> None:
+        self.actor, self.critic, self.norm, self.cfg = actor, critic, norm, config
+        self.actor_target = copy.deepcopy(actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
+        self.updates = 0
+
+    def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """One gradient step on a batch per seed (raw observations ``[E, B, obs_dim]``).
+
+        Returns per-seed metrics ``[E]``: ``critic_loss``, ``q_mean``, and on policy-update steps
+        ``actor_loss``.
+        """
+        cfg = self.cfg
+        obs, next_obs = self.norm.normalize(batch["obs"]), self.norm.normalize(batch["next_obs"])
+        act, rew, term = batch["act"], batch["rew"], batch["term"]
+
+        with torch.no_grad():
+            # target policy smoothing: a' = clip(pi'(s') + clip(eps, -c, c), -1, 1)
+            noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+            next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+            tq1, tq2 = self.critic_target(next_obs, next_act)
+            # clipped double-Q target; termination ends bootstrapping, truncation does not
+            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2)
+
+        q1, q2 = self.critic(obs, act)
+        critic_loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)  # [E]
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.detach().mean(dim=1)}
+
+        self.updates += 1
+        if self.updates % cfg.policy_delay == 0:
+            self.critic.requires_grad_(False)
+            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean(dim=1)  # [E]
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.sum().backward()
+            self.actor_opt.step()
+            self.critic.requires_grad_(True)
+            metrics["actor_loss"] = actor_loss.detach()
+            with torch.no_grad():  # Polyak averaging of both targets
+                for net, tgt in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+                    torch._foreach_lerp_(list(tgt.parameters()), list(net.parameters()), cfg.tau)
+        return metrics
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "actor_target": self.actor_target.state_dict(), "critic_target": self.critic_target.state_dict(),
+                "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+                "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+            getattr(self, name).load_state_dict(state[name])
+        self.updates = int(state["updates"])

@@ -1,0 +1,495 @@
+"""Training: collect, update, evaluate, checkpoint, resume. E seeds in one process.
+
+Per environment step (one gradient step each, Fujimoto et al. 2018): act (uniform random for the
+first ``start_steps``, then the policy plus Gaussian noise), step every seed's task, store the
+transitions, update the observation statistics, one TD3 update; every ``eval_every`` steps evaluate
+without noise, write the policies and a checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .actors import ACTORS, make_actor, select_member
+from .critics import TwinCritic
+from .envs import get_env_state, make_envs, reset_all, set_env_state
+from .errors import UserError
+from .evaluate import Evaluator, summarize
+from .replay import ReplayStore, RunningNorm
+from .runs import (EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, CsvLog, atomic_torch_save, policy_path,
+                   save_policy, versions, write_json)
+from .td3 import TD3, TD3Config
+
+CHECKPOINT_FORMAT = "mdcsan-checkpoint-1"
+#: Settings a resumed run may change; every other one must match the stored run.
+RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress")
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run; the fields are the flags of ``mdcsan train``."""
+
+    env: str = "Hopper-v5"
+    actor: str = "mdc-san"
+    seeds: list[int] = field(default_factory=lambda: [0])
+    total_steps: int = 1_000_000
+    eval_every: int = 10_000
+    eval_episodes: int = 10
+    eval_seed: int = 0
+    start_steps: int = 10_000
+    coding: str | None = None
+    neuron: str | None = None
+    timesteps: int | None = None
+    dn_theta: str | None = None
+    batch_size: int = 100
+    buffer_size: int = 1_000_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    expl_noise: float = 0.1
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    actor_lr: float | None = None
+    critic_lr: float = 1e-3
+    checkpoint_every: int | None = None
+    log_every: int = 1000
+    device: str = "cpu"
+    tensorboard: bool = False
+    progress: bool = True
+
+    def validate(self) -> None:
+        if self.actor not in ACTORS:
+            raise UserError(f"unknown actor {self.actor!r}; choose one of: {', '.join(ACTORS)}")
+        for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
+                     "log_every"):
+            if getattr(self, name) <= 0:
+                raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(self, name)}")
+        if self.start_steps < 0:
+            raise UserError(f"--start-steps must be zero or positive, got {self.start_steps}")
+        if self.checkpoint_every is not None and self.checkpoint_every <= 0:
+            raise UserError(f"--checkpoint-every must be positive, got {self.checkpoint_every}")
+        if self.eval_every > self.total_steps:
+            raise UserError(f"--eval-every {self.eval_every} is larger than --total-steps {self.total_steps}: "
+                            f"the run would never be evaluated; lower --eval-every")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise UserError(f"--seeds must list distinct seeds, got {self.seeds}")
+        if self.actor in ("dan", "pop-dan") and (self.coding or self.neuron or self.timesteps or self.dn_theta):
+            raise UserError(f"--coding, --neuron, --timesteps and --dn-theta apply to spiking actors "
+                            f"(mdc-san, lif-san), not to {self.actor}")
+
+    def actor_options(self) -> dict[str, Any]:
+        opts: dict[str, Any] = {}
+        for name in ("coding", "neuron", "timesteps"):
+            if getattr(self, name) is not None:
+                opts[name] = getattr(self, name)
+        if self.dn_theta is not None:
+            from .analysis.clustering import load_theta
+
+            opts["theta"] = list(load_theta(Path(self.dn_theta)))
+        return opts
+
+
+class NonFiniteError(UserError):
+    """A task returned a NaN or infinite observation or reward."""
+
+
+class Trainer:
+    """One multi-seed training run bound to its run folder."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
+        cfg.validate()
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.device = torch.device(cfg.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise UserError("--device cuda was asked for but PyTorch sees no CUDA device; use --device cpu")
+        e = len(cfg.seeds)
+        self.envs, self.spec = make_envs(cfg.env, e)
+        try:
+            self.actor = make_actor(cfg.actor, self.spec.obs_dim, self.spec.act_dim, 1.0, cfg.seeds,
+                                    **cfg.actor_options()).to(self.device)
+        except ValueError as err:
+            raise UserError(str(err)) from None
+        critic = TwinCritic(self.spec.obs_dim, self.spec.act_dim, cfg.seeds).to(self.device)
+        self.norm = RunningNorm(e, self.spec.obs_dim, self.device)
+        self.replay = ReplayStore(e, self.spec.obs_dim, self.spec.act_dim, cfg.buffer_size, self.device)
+        td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
+                            cfg.actor_lr or self.actor.default_lr, cfg.critic_lr)
+        self.td3 = TD3(self.actor, critic, self.norm, td3_cfg)
+        self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed)
+        self.step = 0
+        self.elapsed = 0.0
+        self.last_eval: float | None = None
+        self.ep_return = np.zeros(e)
+        self.ep_len = np.zeros(e, dtype=np.int64)
+        self.obs = np.zeros((e, self.spec.obs_dim))
+        self.stop_signal: int | None = None
+        self.writer = None
+
+    # ----- run folder -------------------------------------------------------------------------
+    def config_record(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self.cfg), "actor_options": self.actor.options,
+                "actor_lr_used": self.td3.cfg.actor_lr, "obs_dim": self.spec.obs_dim, "act_dim": self.spec.act_dim,
+                "act_low": self.spec.act_low.tolist(), "act_high": self.spec.act_high.tolist(),
+                "max_episode_steps": self.spec.max_episode_steps, "versions": versions(),
+                "command": sys.argv}
+
+    def open_logs(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.eval_log = CsvLog(self.run_dir / "evaluations.csv", EVAL_FIELDS)
+        self.rate_log = CsvLog(self.run_dir / "firing_rates.csv", RATE_FIELDS)
+        self.progress_log = CsvLog(self.run_dir / "progress.csv", PROGRESS_FIELDS)
+        if self.cfg.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                raise UserError("--tensorboard needs the tensorboard package: pip install 'mdcsan[tensorboard]'") from None
+            self.writer = SummaryWriter(str(self.run_dir / "tensorboard"))
+
+    def log(self, message: str) -> None:
+        with open(self.run_dir / "log.txt", "a") as f:
+            f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} step {self.step}: {message}\n")
+
+    # ----- checkpoints ------------------------------------------------------------------------
+    def save_checkpoint(self) -> None:
+        env_states = [get_env_state(env) for env in self.envs]
+        state = {
+            "format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(self.cfg), "step": self.step,
+            "elapsed": self.elapsed, "last_eval": self.last_eval, "td3": self.td3.state_dict(),
+            "norm": self.norm.state_dict(), "replay": self.replay.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else None,
+            "env_states": env_states, "obs": torch.from_numpy(self.obs.copy()),
+            "ep_return": torch.from_numpy(self.ep_return.copy()), "ep_len": torch.from_numpy(self.ep_len.copy()),
+        }
+        atomic_torch_save(state, self.run_dir / "checkpoint.pt")
+
+    def load_checkpoint(self) -> None:
+        path = self.run_dir / "checkpoint.pt"
+        if not path.exists():
+            raise UserError(f"{path} is missing: the run has no checkpoint to resume from; start it again with --force")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:
+            raise UserError(f"{path} cannot be read ({err.__class__.__name__}); it is truncated or not an mdcsan "
+                            "checkpoint: start the run again with --force") from None
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise UserError(f"{path} is not an mdcsan checkpoint; start the run again with --force")
+        self.td3.load_state_dict(state["td3"])
+        self.norm.load_state_dict(state["norm"])
+        self.replay.load_state_dict(state["replay"])
+        torch.set_rng_state(state["torch_rng"])
+        if state["cuda_rng"] is not None and self.device.type == "cuda":
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        self.step, self.elapsed, self.last_eval = int(state["step"]), float(state["elapsed"]), state["last_eval"]
+        self.obs = state["obs"].numpy().copy()
+        self.ep_return, self.ep_len = state["ep_return"].numpy().copy(), state["ep_len"].numpy().copy()
+        reset_all(self.envs, self.cfg.seeds)
+        for k, (env, env_state) in enumerate(zip(self.envs, state["env_states"])):
+            if env_state is None:
+                self.log(f"seed {self.cfg.seeds[k]}: this task's state cannot be saved; resuming it from a new "
+                         "episode (not exact)")
+                self.obs[k] = env.reset()[0]
+                self.ep_return[k], self.ep_len[k] = 0.0, 0
+                self.replay.begin(torch.as_tensor(self.obs, device=self.device),
+                                  torch.arange(len(self.envs), device=self.device) == k)
+            else:
+                set_env_state(env, env_state)
+        for log in (self.eval_log, self.rate_log, self.progress_log):
+            log.truncate_after(self.step)
+
+    # ----- the loop ---------------------------------------------------------------------------
+    def start(self) -> None:
+        torch.manual_seed(int(np.random.SeedSequence(self.cfg.seeds).generate_state(1)[0]))
+        self.obs = reset_all(self.envs, self.cfg.seeds)
+        self.check_finite(self.obs, np.zeros(len(self.envs)))
+        obs_t = torch.as_tensor(self.obs, device=self.device)
+        self.replay.begin(obs_t)
+        self.norm.update(obs_t)
+
+    def check_finite(self, obs: np.ndarray, rew: np.ndarray) -> None:
+        bad = ~(np.isfinite(obs).all(axis=1) & np.isfinite(rew))
+        if bad.any():
+            k = int(np.nonzero(bad)[0][0])
+            raise NonFiniteError(
+                f"task {self.cfg.env} returned a NaN or infinite observation or reward at step {self.step + 1} for "
+                f"seed {self.cfg.seeds[k]}; the run stopped, its last good checkpoint is kept in {self.run_dir}")
+
+    def act(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        e, cfg = len(self.envs), self.cfg
+        if self.step < cfg.start_steps:
+            return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, {}
+        with torch.no_grad():
+            obs = self.norm.normalize(torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)).unsqueeze(1)
+            a, stats = self.actor.forward_with_stats(obs)
+            a = a[:, 0] + cfg.expl_noise * torch.randn(e, self.spec.act_dim, device=self.device)
+        return a.clamp(-1.0, 1.0), stats
+
+    def env_step(self, a: torch.Tensor) -> None:
+        actions = self.spec.to_env_action(a.cpu().numpy())
+        results = [env.step(actions[k]) for k, env in enumerate(self.envs)]
+        next_obs = np.stack([r[0] for r in results]).astype(np.float64)
+        rew = np.array([r[1] for r in results], dtype=np.float64)
+        term = np.array([r[2] for r in results])
+        trunc = np.array([r[3] for r in results])
+        self.check_finite(next_obs, rew)
+        dev = self.device
+        next_t = torch.as_tensor(next_obs, device=dev)
+        self.replay.add(a, torch.as_tensor(rew, device=dev), torch.as_tensor(term, device=dev), next_t)
+        self.norm.update(next_t)
+        self.ep_return += rew
+        self.ep_len += 1
+        done = term | trunc
+        if done.any():
+            for k in np.nonzero(done)[0]:
+                next_obs[k] = self.envs[k].reset()[0]
+                self.ep_return[k], self.ep_len[k] = 0.0, 0
+            mask = torch.as_tensor(done, device=dev)
+            reset_t = torch.as_tensor(next_obs, device=dev)
+            self.replay.begin(reset_t, mask)
+            self.norm.update(reset_t, mask)
+        self.obs = next_obs
+
+    def evaluate(self) -> dict[str, np.ndarray]:
+        rate_sum: dict[str, np.ndarray] = {}
+        counts = np.zeros(len(self.envs))
+
+        def act(obs: np.ndarray, active: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                o = self.norm.normalize(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+                a, stats = self.actor.forward_with_stats(o)
+            w = active.astype(np.float64)
+            for layer, r in stats.items():
+                rate_sum[layer] = rate_sum.get(layer, 0.0) + (r.cpu().numpy() * w).sum(1)
+            counts[:] += w.sum(1)
+            return self.spec.to_env_action(a.cpu().numpy())
+
+        self.actor.eval()
+        result = summarize(self.evaluator.run(act))
+        self.actor.train()
+        rates = {layer: s / np.maximum(counts, 1) for layer, s in rate_sum.items()}
+        return {**result, "rates": rates}
+
+    def record_evaluation(self, result: dict) -> None:
+        wall = round(self.elapsed, 3)
+        seeds = self.cfg.seeds
+        self.eval_log.write({"seed": s, "step": self.step, "return_mean": float(result["return_mean"][k]),
+                             "return_std": float(result["return_std"][k]),
+                             "length_mean": float(result["length_mean"][k]), "wall_s": wall}
+                            for k, s in enumerate(seeds))
+        self.rate_log.write({"seed": s, "step": self.step, "layer": layer, "rate": float(r[k])}
+                            for layer, r in result["rates"].items() for k, s in enumerate(seeds))
+        self.last_eval = float(np.mean(result["return_mean"]))
+        if self.writer is not None:
+            for k, s in enumerate(seeds):
+                self.writer.add_scalar(f"seed{s}/eval_return", result["return_mean"][k], self.step)
+                for layer, r in result["rates"].items():
+                    self.writer.add_scalar(f"seed{s}/firing_rate_{layer}", r[k], self.step)
+        var = self.norm.var.cpu().numpy()
+        mean = self.norm.mean.cpu().numpy()
+        for k, s in enumerate(seeds):
+            save_policy(policy_path(self.run_dir, s), select_member(self.actor, k), mean[k], var[k],
+                        self.spec.act_low, self.spec.act_high, self.cfg.env, self.norm.clip, self.norm.eps)
+
+    def record_progress(self, acc: dict[str, torch.Tensor], n: dict[str, int], sps: float) -> None:
+        vals = {k: (v / max(n[k], 1)).cpu().numpy() for k, v in acc.items()}
+        rows = []
+        for k, s in enumerate(self.cfg.seeds):
+            row = {"seed": s, "step": self.step, "steps_per_s": round(sps, 2)}
+            for name in ("critic_loss", "actor_loss", "q_mean", "fr_output"):
+                row[name] = float(vals[name][k]) if name in vals and n[name] else ""
+            rows.append(row)
+            if self.writer is not None:
+                for name in ("critic_loss", "actor_loss", "q_mean", "fr_output"):
+                    if row[name] != "":
+                        self.writer.add_scalar(f"seed{s}/{name}", row[name], self.step)
+        self.progress_log.write(rows)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.stop_signal = signum
+
+    def train(self) -> int:
+        cfg = self.cfg
+        ckpt_every = cfg.checkpoint_every or cfg.eval_every
+        acc: dict[str, torch.Tensor] = {}
+        n: dict[str, int] = {}
+        old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        bar = tqdm(total=cfg.total_steps, initial=self.step, unit="step", disable=not cfg.progress,
+                   dynamic_ncols=True, mininterval=1.0, file=sys.stderr)
+        t0, s0 = time.perf_counter(), self.step
+        t_log, s_log = t0, self.step
+        try:
+            while self.step < cfg.total_steps:
+                tick = time.perf_counter()
+                a, stats = self.act()
+                self.env_step(a)
+                self.step += 1
+                if "output" in stats:
+                    acc["fr_output"] = acc.get("fr_output", 0) + stats["output"][:, 0]
+                    n["fr_output"] = n.get("fr_output", 0) + 1
+                if self.step > cfg.start_steps or cfg.start_steps == 0:
+                    for k, v in self.td3.update(self.replay.sample(cfg.batch_size)).items():
+                        acc[k] = acc.get(k, 0) + v
+                        n[k] = n.get(k, 0) + 1
+                self.elapsed += time.perf_counter() - tick
+                bar.update(1)
+                if self.step % cfg.log_every == 0:
+                    now = time.perf_counter()
+                    sps = (self.step - s_log) / max(now - t_log, 1e-9)
+                    self.record_progress(acc, n, sps)
+                    acc, n = {}, {}
+                    t_log, s_log = now, self.step
+                    post = {"steps/s": f"{sps:.0f}"}
+                    if self.last_eval is not None:
+                        post["eval"] = f"{self.last_eval:.1f}"
+                    bar.set_postfix(post, refresh=False)
+                if self.step % cfg.eval_every == 0 or self.step == cfg.total_steps:
+                    tick = time.perf_counter()
+                    self.record_evaluation(self.evaluate())
+                    self.elapsed += time.perf_counter() - tick
+                    bar.set_postfix({"eval": f"{self.last_eval:.1f}"}, refresh=False)
+                if self.step % ckpt_every == 0 or self.step == cfg.total_steps:
+                    self.save_checkpoint()
+                if self.stop_signal is not None:
+                    self.save_checkpoint()
+                    name = signal.Signals(self.stop_signal).name
+                    self.log(f"stopped by {name}; checkpoint written")
+                    print(f"\nmdcsan train: stopped by {name} at step {self.step}; checkpoint written. Resume with:\n"
+                          f"  mdcsan train --resume {self.run_dir}", file=sys.stderr)
+                    return 128 + self.stop_signal
+        finally:
+            bar.close()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+            if self.writer is not None:
+                self.writer.close()
+        sps = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
+        self.log(f"finished: {self.step} steps per seed, {sps:.1f} steps/s in this session")
+        return 0
+
+    def close(self) -> None:
+        self.evaluator.close()
+        for env in self.envs:
+            env.close()
+
+
+def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bool = False) -> Trainer:
+    """A trainer for a new run folder (refusing to overwrite one without ``force``) or for
+    resuming an existing one."""
+    run_dir = Path(run_dir)
+    if resume:
+        trainer = Trainer(cfg, run_dir)
+        trainer.open_logs()
+        trainer.load_checkpoint()
+        trainer.log(f"resumed at step {trainer.step}")
+        write_json(run_dir / "config.json", trainer.config_record())
+        return trainer
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise UserError(f"{run_dir} already holds a run: pass --resume {run_dir} to continue it, or --force to "
+                            "delete it and start again")
+        shutil.rmtree(run_dir)
+    trainer = Trainer(cfg, run_dir)
+    trainer.open_logs()
+    write_json(run_dir / "config.json", trainer.config_record())
+    trainer.log(f"started: {cfg.env}, {cfg.actor}, seeds {cfg.seeds}")
+    trainer.start()
+    return trainer
+
+
+def stored_config(run_dir: Path) -> TrainConfig:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise UserError(f"{run_dir} is not a run folder (no config.json); check the path given to --resume")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise UserError(f"{path} is damaged ({err}); the run cannot be resumed") from None
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in data.items() if k in names})
+
+
+def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfig:
+    """Defaults, overridden by the run's stored settings when resuming, then by the flags given.
+    A resume may only change :data:`RESUMABLE_CHANGES`; other differences are refused by name."""
+    if resume_dir is None:
+        return TrainConfig(**given)
+    base = stored_config(resume_dir)
+    changed = [k for k, v in given.items() if k not in RESUMABLE_CHANGES and getattr(base, k) != v]
+    if changed:
+        diffs = ", ".join(f"--{k.replace('_', '-')} (run: {getattr(base, k)!r}, given: {given[k]!r})" for k in changed)
+        raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; drop these flags, or start a "
+                        "new run folder")
+    return dataclasses.replace(base, **given)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    d = TrainConfig()
+    p = sub.add_parser(
+        "train", help="train actors with TD3, several seeds in one process",
+        description="Train an actor of the MDC-SAN paper with TD3 against twin deep critics on a Gymnasium task, "
+        "all seeds in one process. Defaults are the paper's protocol (1M steps, evaluation every 10k steps over 10 "
+        "noise-free episodes, 10k random start steps). Writes a run folder: config.json, evaluations.csv, "
+        "firing_rates.csv, progress.csv, checkpoint.pt, policies/seed_K.pt.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter, argument_default=argparse.SUPPRESS)
+    p.add_argument("--env", help=f"Gymnasium task id (default {d.env})")
+    p.add_argument("--actor", choices=list(ACTORS), help=f"actor network (default {d.actor})")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds, trained together (default 0)")
+    p.add_argument("--total-steps", type=int, help=f"environment steps per seed (default {d.total_steps})")
+    p.add_argument("--eval-every", type=int, help=f"steps between evaluations (default {d.eval_every})")
+    p.add_argument("--eval-episodes", type=int, help=f"episodes per evaluation (default {d.eval_episodes})")
+    p.add_argument("--eval-seed", type=int, help="reset seed of evaluation episode 0; episode k gets +k (default 0)")
+    p.add_argument("--start-steps", type=int, help=f"uniform random steps before the policy acts (default {d.start_steps})")
+    p.add_argument("--coding", help="input coding of a spiking actor: pop, pop-det, pop-uni, pop-poi, poi")
+    p.add_argument("--neuron", help="neuron of a spiking actor: dn, lif, dn-learnable")
+    p.add_argument("--timesteps", type=int, help="spike timesteps T of a spiking actor (default 5)")
+    p.add_argument("--dn-theta", help="theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*")
+    p.add_argument("--batch-size", type=int, help=f"minibatch per seed (default {d.batch_size})")
+    p.add_argument("--buffer-size", type=int, help=f"replay capacity per seed (default {d.buffer_size})")
+    p.add_argument("--gamma", type=float, help=f"discount (default {d.gamma})")
+    p.add_argument("--tau", type=float, help=f"Polyak factor (default {d.tau})")
+    p.add_argument("--expl-noise", type=float, help=f"exploration noise std (default {d.expl_noise})")
+    p.add_argument("--policy-noise", type=float, help=f"target policy noise std (default {d.policy_noise})")
+    p.add_argument("--noise-clip", type=float, help=f"target noise clip (default {d.noise_clip})")
+    p.add_argument("--policy-delay", type=int, help=f"critic updates per actor update (default {d.policy_delay})")
+    p.add_argument("--actor-lr", type=float, help="actor learning rate (default: 1e-3 for dan/pop-dan, 1e-4 spiking)")
+    p.add_argument("--critic-lr", type=float, help=f"critic learning rate (default {d.critic_lr})")
+    p.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (default: at each evaluation)")
+    p.add_argument("--log-every", type=int, help=f"steps between progress.csv rows (default {d.log_every})")
+    p.add_argument("--device", help="cpu or cuda (default cpu)")
+    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.add_argument("--run-dir", type=Path, help="run folder to create (default runs/ENV-ACTOR)")
+    p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR from its checkpoint")
+    p.add_argument("--force", action="store_true", help="delete an existing run folder and start again")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    given = {k: v for k, v in vars(args).items() if k not in ("func", "command", "run_dir", "resume", "force")}
+    resume = getattr(args, "resume", None)
+    cfg = resolve_config(given, resume)
+    run_dir = resume or getattr(args, "run_dir", None) or Path("runs") / f"{cfg.env}-{cfg.actor}"
+    trainer = prepare_run(cfg, run_dir, resume=resume is not None, force=getattr(args, "force", False))
+    try:
+        status = trainer.train()
+    except NonFiniteError as err:
+        trainer.log(str(err))
+        raise
+    finally:
+        trainer.close()
+    if status == 0:
+        print(f"run folder: {run_dir}")
+    return status

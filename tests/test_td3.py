@@ -1,0 +1,85 @@
+"""The TD3 update for many seeds at once."""
+
+import copy
+
+import torch
+
+from mdcsan.actors import make_actor
+from mdcsan.critics import TwinCritic
+from mdcsan.replay import RunningNorm
+from mdcsan.td3 import TD3, TD3Config
+
+
+def build(name="dan", seeds=(0, 1, 2), obs_dim=5, act_dim=2):
+    actor = make_actor(name, obs_dim, act_dim, seeds=seeds)
+    critic = TwinCritic(obs_dim, act_dim, seeds)
+    norm = RunningNorm(len(seeds), obs_dim)
+    norm.update(torch.randn(len(seeds), obs_dim, generator=torch.Generator().manual_seed(5)))
+    return TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))
+
+
+def batch(e, b=16, obs_dim=5, act_dim=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"obs": torch.randn(e, b, obs_dim, generator=g), "next_obs": torch.randn(e, b, obs_dim, generator=g),
+            "act": torch.rand(e, b, act_dim, generator=g) * 2 - 1, "rew": torch.randn(e, b, generator=g),
+            "term": (torch.rand(e, b, generator=g) < 0.2).float()}
+
+
+def members(td3, seeds):
+    """Parameters of the given seeds: actor members are seeds; critic members are (Q1 seeds, Q2 seeds)."""
+    e = td3.critic.n_seeds
+    crit = list(seeds) + [e + s for s in seeds]
+    out = [p[list(seeds)] for net in (td3.actor, td3.actor_target) for p in net.parameters()]
+    return out + [p[crit] for net in (td3.critic, td3.critic_target) for p in net.parameters()]
+
+
+def test_seeds_are_independent_to_the_bit():
+    for name in ("dan", "mdc-san"):
+        a, b = build(name), build(name)
+        x = batch(3)
+        y = {k: v.clone() for k, v in x.items()}
+        y["obs"][2] += 1.0  # change seed 2's batch only
+        y["next_obs"][2] = 7.0
+        y["rew"][2] *= -3
+        for _ in range(3):
+            torch.manual_seed(0)
+            a.update(x)
+            torch.manual_seed(0)
+            b.update(y)
+        for p, q in zip(members(a, [0, 1]), members(b, [0, 1])):
+            assert torch.equal(p, q)
+        assert any(not torch.equal(p, q) for p, q in zip(members(a, [2]), members(b, [2])))
+
+
+def test_termination_ends_bootstrapping_truncation_does_not():
+    td3 = build(seeds=(0,))
+    x = batch(1, b=4)
+    x["term"] = torch.tensor([[1.0, 0.0, 1.0, 0.0]])
+    with torch.no_grad():
+        nxt = td3.norm.normalize(x["next_obs"])
+        torch.manual_seed(3)
+        noise = (torch.randn_like(x["act"]) * 0.2).clamp(-0.5, 0.5)
+        q1, q2 = td3.critic_target(nxt, (td3.actor_target(nxt) + noise).clamp(-1, 1))
+        expected = x["rew"] + 0.99 * (1 - x["term"]) * torch.minimum(q1, q2)
+    obs = td3.norm.normalize(x["obs"])
+    before = copy.deepcopy(td3.critic)
+    q1_now, q2_now = before(obs, x["act"])
+    expected_loss = ((q1_now - expected) ** 2).mean() + ((q2_now - expected) ** 2).mean()
+    torch.manual_seed(3)
+    metrics = td3.update(x)
+    torch.testing.assert_close(metrics["critic_loss"], expected_loss.detach().view(1))
+    assert torch.equal(expected[0, [0, 2]], x["rew"][0, [0, 2]])
+
+
+def test_policy_delay_and_polyak():
+    td3 = build(seeds=(0,))
+    td3.cfg.policy_delay = 2
+    actor_before = [p.clone() for p in td3.actor.parameters()]
+    target_before = [p.clone() for p in td3.actor_target.parameters()]
+    m1 = td3.update(batch(1))
+    assert "actor_loss" not in m1
+    assert all(torch.equal(p, q) for p, q in zip(actor_before, td3.actor.parameters()))
+    m2 = td3.update(batch(1, seed=1))
+    assert "actor_loss" in m2
+    for p_t, p0, p in zip(td3.actor_target.parameters(), target_before, td3.actor.parameters()):
+        torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))

@@ -1,0 +1,124 @@
+"""End-to-end training runs on real MuJoCo and classic-control tasks, through the command line."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mdcsan
+from mdcsan.cli import main
+from mdcsan.envs import make_env
+
+SHORT = ["--total-steps", "240", "--eval-every", "120", "--eval-episodes", "2", "--start-steps", "80",
+         "--batch-size", "32", "--buffer-size", "2000", "--log-every", "60", "--no-progress"]
+
+
+def train(tmp_path, name, *extra):
+    run_dir = tmp_path / name
+    assert main(["train", "--run-dir", str(run_dir), *SHORT, *extra]) == 0
+    return run_dir
+
+
+def rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Pendulum-v1"])
+@pytest.mark.parametrize("actor", ["mdc-san", "lif-san", "pop-dan", "dan"])
+def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
+    run_dir = train(tmp_path, f"{env_id}-{actor}", "--env", env_id, "--actor", actor, "--seeds", "3", "5")
+    for name in ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv", "checkpoint.pt", "log.txt",
+                 "policies/seed_3.pt", "policies/seed_5.pt"):
+        assert (run_dir / name).exists(), name
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["env"] == env_id and config["actor"] == actor and config["seeds"] == [3, 5]
+    assert {"torch", "gymnasium", "mujoco", "mdcsan"} <= set(config["versions"])
+    evals = rows(run_dir / "evaluations.csv")
+    assert list(evals[0]) == ["seed", "step", "return_mean", "return_std", "length_mean", "wall_s"]
+    assert [(r["seed"], r["step"]) for r in evals] == [("3", "120"), ("5", "120"), ("3", "240"), ("5", "240")]
+    progress = rows(run_dir / "progress.csv")
+    assert len(progress) == 8 and all(np.isfinite(float(r["critic_loss"])) for r in progress[2:])
+    rates = rows(run_dir / "firing_rates.csv")
+    if actor in ("mdc-san", "lif-san"):
+        assert {r["layer"] for r in rates} == {"hidden1", "hidden2", "output"}
+        assert all(0 <= float(r["rate"]) <= 1 for r in rates)
+        assert progress[-1]["fr_output"] != ""
+    else:
+        assert rates == []
+
+    capsys.readouterr()
+    assert main(["eval", str(run_dir), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "return_mean" in out and out.count("\n") == 4
+    policy = mdcsan.load_policy(run_dir, seed=5)
+    env = make_env(env_id)
+    obs, _ = env.reset(seed=0)
+    a = policy.act(obs)
+    assert a.shape == env.action_space.shape
+    assert np.all(a >= env.action_space.low) and np.all(a <= env.action_space.high)
+    assert policy.act(np.stack([obs, obs])).shape == (2, *env.action_space.shape)
+    # the saved policy is the one evaluated at the last step: same returns from `eval` and the CSV
+    saved = [float(r["return_mean"]) for r in evals if r["step"] == "240"]
+    again = mdcsan.evaluate.evaluate_run(run_dir, episodes=2)
+    if actor in ("dan", "pop-dan", "mdc-san", "lif-san"):
+        np.testing.assert_allclose([again[3]["return_mean"], again[5]["return_mean"]], saved, rtol=1e-6)
+
+
+def test_same_command_twice_gives_identical_evaluations(tmp_path):
+    args = ["--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "0", "1"]
+    a = rows(train(tmp_path, "a", *args) / "evaluations.csv")
+    b = rows(train(tmp_path, "b", *args) / "evaluations.csv")
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    assert strip(a) == strip(b)
+
+
+def test_seed_in_a_group_starts_like_its_own_run(tmp_path):
+    from mdcsan.actors import make_actor
+    import torch
+
+    one = make_actor("mdc-san", 11, 3, seeds=(1,))
+    two = make_actor("mdc-san", 11, 3, seeds=(0, 1))
+    assert all(torch.equal(p[0], q[1]) for p, q in zip(one.parameters(), two.parameters()))
+
+
+def test_existing_folder_needs_resume_or_force(tmp_path, capsys):
+    run_dir = train(tmp_path, "r", "--env", "Pendulum-v1", "--actor", "dan")
+    assert main(["train", "--run-dir", str(run_dir), *SHORT, "--env", "Pendulum-v1", "--actor", "dan"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--run-dir", str(run_dir), *SHORT, "--env", "Pendulum-v1", "--actor", "dan",
+                 "--force"]) == 0
+
+
+def test_resume_extends_a_finished_run(tmp_path):
+    run_dir = train(tmp_path, "r", "--env", "Pendulum-v1", "--actor", "dan")
+    assert main(["train", "--resume", str(run_dir), "--total-steps", "360", "--no-progress"]) == 0
+    steps = [r["step"] for r in rows(run_dir / "evaluations.csv")]
+    assert steps == ["120", "240", "360"]
+
+
+def test_help_and_bad_input_from_the_shell(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--eval-every" in out.stdout and "--resume" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", "--env", "Hopper-v3", "--run-dir",
+                          str(tmp_path / "x"), "--total-steps", "100", "--eval-every", "50"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "Hopper-v5" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow
+def test_dan_learns_pendulum(tmp_path):
+    """The learning check of the TD3 issue: dan on Pendulum-v1 reaches a mean evaluation return of at
+    least -300 within 20k steps, for each of 2 seeds."""
+    run_dir = tmp_path / "pendulum"
+    assert main(["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "20000",
+                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--run-dir", str(run_dir),
+                 "--no-progress"]) == 0
+    best = {}
+    for r in rows(run_dir / "evaluations.csv"):
+        best[r["seed"]] = max(best.get(r["seed"], -np.inf), float(r["return_mean"]))
+    assert set(best) == {"0", "1"}
+    assert all(v >= -300 for v in best.values()), best
