@@ -1,0 +1,368 @@
+"""``mdcsan report``: run folders to the paper's learning curves (Fig. 3, 4, 6) and Table 1.
+
+A configuration is the actor plus every actor option that differs from that actor's default (so
+``mdc-san`` with the ``pop-det`` coding is ``mdc-san (coding=pop-det)``). Runs of the same task
+and configuration in several folders are merged: their seeds are pooled (a seed may appear in only
+one of them). Other settings of the runs (TD3 hyper-parameters, total steps) are not compared.
+
+Statistics (see :mod:`mdcsan.analysis.stats`): the curve and the Table 1 number at each evaluation
+step average the seeds evaluated at that step; NaN returns are dropped; the table number is the
+maximum of the raw (unsmoothed) seed average; the final return of a seed is its return at its last
+evaluation, summarised by the IQM over seeds with a 95% percentile-bootstrap interval.
+
+Figures use matplotlib's object API (``Figure``, no pyplot), rendered to PNG by the Agg backend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import inspect
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
+
+from ..actors import ACTORS, SpikingActor, actor_options
+from ..errors import UserError
+from .stats import (
+    final_returns,
+    iqm,
+    iqm_bootstrap_ci,
+    max_of_seed_average,
+    seed_average,
+    smooth,
+)
+
+#: Default width, in evaluations, of the centred moving average applied to the curves.
+DEFAULT_SMOOTH = 5
+#: Bootstrap resamples behind the final-return interval.
+N_BOOT = 10_000
+#: Options named first in a configuration's label, in this order; the others follow sorted.
+LEADING_OPTIONS = ("coding", "neuron")
+
+TABLE_COLUMNS = (
+    "task", "configuration", "actor", "max_avg_return", "max_avg_step", "max_avg_seeds", "final_iqm",
+    "final_ci_low", "final_ci_high", "n_seeds", "final_step_min", "final_step_max", "runs",
+)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run folder: its task, configuration label and evaluations (one dict per row, keys
+    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing))."""
+
+    path: Path
+    task: str
+    actor: str
+    configuration: str
+    evaluations: list[dict[str, Any]]
+
+
+def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
+    """``actor`` followed by the options whose values differ from the actor's defaults, e.g.
+    ``"lif-san (coding=pop-det)"``; an unknown actor shows all its options."""
+    defaults = _actor_defaults(actor)
+    differ = {k: v for k, v in options.items() if k not in defaults or _plain(v) != defaults[k]}
+    if not differ:
+        return actor
+    names = [k for k in LEADING_OPTIONS if k in differ] + sorted(k for k in differ if k not in LEADING_OPTIONS)
+    return f"{actor} ({', '.join(f'{k}={_format_option(differ[k])}' for k in names)})"
+
+
+def load_run(run_dir: Path) -> Run:
+    """Read a run folder's ``config.json`` and ``evaluations.csv``; any problem raises
+    :class:`UserError` naming the folder."""
+    run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise UserError(f"run folder {run_dir} does not exist")
+    if not run_dir.is_dir():
+        raise UserError(f"{run_dir} is not a folder; pass run folders written by `mdcsan train`")
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        raise UserError(f"{run_dir} is not a run folder: it has no config.json; pass folders written by `mdcsan train`")
+    try:
+        config = json.loads(config_path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise UserError(f"cannot read {config_path}: {err}") from err
+    if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("env", "actor")):
+        raise UserError(f"{config_path} must be a JSON object with string keys 'env' and 'actor'")
+    options = config.get("actor_options") or {}
+    if not isinstance(options, dict):
+        raise UserError(f"'actor_options' in {config_path} must be a JSON object")
+    evaluations = _read_evaluations(run_dir, config.get("seeds"))
+    return Run(run_dir, config["env"], config["actor"], configuration_label(config["actor"], options), evaluations)
+
+
+def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -> dict[str, Any]:
+    """Write learning curves (one PNG per task), ``table.md`` and ``table.csv`` into ``out``.
+
+    Args:
+        run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
+        out: output folder, created if needed.
+        smooth: width, in evaluations, of the centred moving average applied to each curve (1: none).
+
+    Returns:
+        ``{"figures": {task: path}, "table_md": path, "table_csv": path, "rows": [table row dicts]}``.
+    """
+    if smooth < 1:
+        raise UserError(f"--smooth must be at least 1 (1 means no smoothing), got {smooth}")
+    if not run_dirs:
+        raise UserError("give at least one run folder")
+    resolved = [Path(d).resolve() for d in run_dirs]
+    for i, d in enumerate(resolved):
+        if d in resolved[:i]:
+            raise UserError(f"run folder {run_dirs[i]} is given twice")
+    groups = _merge([load_run(Path(d)) for d in run_dirs])
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+
+    rows = [_table_row(task, label, runs) for (task, label), runs in groups.items()]
+    colours = _colours(sorted({label for _, label in groups}, key=_configuration_order))
+    figures = {}
+    for task in sorted({task for task, _ in groups}):
+        task_groups = {label: runs for (t, label), runs in groups.items() if t == task}
+        figures[task] = _plot_task(task, task_groups, colours, smooth, out / f"curves_{_file_safe(task)}.png")
+    table_csv = out / "table.csv"
+    table_md = out / "table.md"
+    _write_csv(rows, table_csv)
+    table_md.write_text(_markdown(rows))
+    return {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the ``report`` subcommand."""
+    parser = subparsers.add_parser(
+        "report",
+        help="learning curves and Table 1 from run folders",
+        description="Learning curves per task (mean over seeds with a band of half a standard deviation) and "
+        "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
+        "95% bootstrap CI). Folders of the same task and configuration are merged.",
+    )
+    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="run folders written by `mdcsan train`")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the figures and tables")
+    parser.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH, metavar="N",
+                        help=f"centred moving average over N evaluations for the curves, 1 for none "
+                        f"(default {DEFAULT_SMOOTH}); the table is never smoothed")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``mdcsan report`` from parsed arguments; prints what it wrote."""
+    written = make_report(args.run_dirs, args.out, args.smooth)
+    for path in written["figures"].values():
+        print(path)
+    print(written["table_md"])
+    print(written["table_csv"])
+    return 0
+
+
+def _read_evaluations(run_dir: Path, seeds: Any) -> list[dict[str, Any]]:
+    path = run_dir / "evaluations.csv"
+    if not path.is_file():
+        raise UserError(f"{run_dir} has no evaluations.csv: the run has not been evaluated yet; wait for its first "
+                        f"evaluation or leave the folder out")
+    rows: list[dict[str, Any]] = []
+    seen: set[tuple[int, int]] = set()
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = {"seed", "step", "return_mean"} - set(reader.fieldnames or ())
+        if missing:
+            raise UserError(f"{path} lacks the columns {', '.join(sorted(missing))}; is it an mdcsan evaluations.csv?")
+        for line, rec in enumerate(reader, start=2):
+            try:
+                seed, step = _integer(rec["seed"]), _integer(rec["step"])
+                ret = float(rec["return_mean"]) if (rec["return_mean"] or "").strip() else math.nan
+            except (TypeError, ValueError) as err:
+                raise UserError(f"{path}, line {line}: cannot read seed, step or return_mean ({err})") from err
+            if isinstance(seeds, list) and seed not in seeds:
+                raise UserError(f"{path}, line {line}: seed {seed} is not among the run's seeds {seeds} in config.json")
+            if (seed, step) in seen:
+                raise UserError(f"{path}, line {line}: seed {seed} is evaluated twice at step {step}")
+            seen.add((seed, step))
+            rows.append({"seed": seed, "step": step, "return_mean": ret})
+    if not rows:
+        raise UserError(f"{path} has no evaluations yet; wait for the run's first evaluation or leave {run_dir} out")
+    return rows
+
+
+def _integer(text: str | None) -> int:
+    value = float(text)  # type: ignore[arg-type]
+    if not value.is_integer():
+        raise ValueError(f"{text!r} is not a whole number")
+    return int(value)
+
+
+def _merge(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for r in runs:
+        groups.setdefault((r.task, r.configuration), []).append(r)
+    for (task, label), members in groups.items():
+        owner: dict[int, Path] = {}
+        for r in members:
+            for seed in sorted({e["seed"] for e in r.evaluations}):
+                if seed in owner:
+                    raise UserError(f"seed {seed} of {task} {label} is in both {owner[seed]} and {r.path}; pooled "
+                                    f"seeds must be distinct, so leave one of the folders out")
+                owner[seed] = r.path
+    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], _configuration_order(kv[0][1]))))
+
+
+def _columns(runs: list[Run]) -> tuple[list[int], list[int], list[float]]:
+    rows = [e for r in runs for e in r.evaluations]
+    return [e["seed"] for e in rows], [e["step"] for e in rows], [e["return_mean"] for e in rows]
+
+
+def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
+    seeds, steps, returns = _columns(runs)
+    records = [{"task": task, "config": label, "seed": s, "step": t, "return_mean": r}
+               for s, t, r in zip(seeds, steps, returns)]
+    (best,) = max_of_seed_average(records)
+    final = final_returns(seeds, steps, returns)
+    values = [v for _, v in final.values()]
+    final_steps = [t for t, _ in final.values()]
+    low, high = iqm_bootstrap_ci(values, n_boot=N_BOOT, seed=0)
+    return {
+        "task": task, "configuration": label, "actor": runs[0].actor,
+        "max_avg_return": best["max_return"], "max_avg_step": best["step"], "max_avg_seeds": best["n_seeds"],
+        "final_iqm": iqm(values), "final_ci_low": low, "final_ci_high": high, "n_seeds": len(final),
+        "final_step_min": min(final_steps, default=None), "final_step_max": max(final_steps, default=None),
+        "runs": ";".join(str(r.path) for r in runs),
+    }
+
+
+def _plot_task(task: str, groups: dict[str, list[Run]], colours: dict[str, Any], width: int, path: Path) -> Path:
+    fig = Figure(figsize=(7.0, 4.5), dpi=120)
+    ax = fig.subplots()
+    for label, runs in groups.items():
+        avg = seed_average(*_columns(runs))
+        if avg.steps.size == 0:
+            continue
+        mean, half_std = smooth(avg.mean, width), 0.5 * smooth(avg.std, width)
+        n = len(final_returns(*_columns(runs)))
+        ax.plot(avg.steps, mean, color=colours[label], lw=1.8, label=f"{label}: {n} seed{'s' if n != 1 else ''}")
+        ax.fill_between(avg.steps, mean - half_std, mean + half_std, color=colours[label], alpha=0.2, lw=0)
+    ax.set_title(task)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return (mean over episodes)")
+    ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8, frameon=False)
+    smoothing = f"centred moving average over {width} evaluations" if width > 1 else "not smoothed"
+    fig.text(0.01, 0.01, f"Line: mean over the seeds evaluated at each step; band: ±½ std over those seeds; "
+             f"{smoothing}.", fontsize=7, color="0.35")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path)
+    return path
+
+
+def _colours(labels: list[str]) -> dict[str, Any]:
+    cmap = colormaps["tab10" if len(labels) <= 10 else "tab20"]
+    return {label: cmap(i % cmap.N) for i, label in enumerate(labels)}
+
+
+def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=TABLE_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _csv_cell(row[k]) for k in TABLE_COLUMNS})
+
+
+def _csv_cell(value: Any) -> Any:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    return value
+
+
+def _markdown(rows: list[dict[str, Any]]) -> str:
+    best_per_task: dict[str, float] = {}
+    for row in rows:
+        if not math.isnan(row["max_avg_return"]):
+            best_per_task[row["task"]] = max(best_per_task.get(row["task"], -math.inf), row["max_avg_return"])
+    several = {t for t in best_per_task if sum(r["task"] == t for r in rows) > 1}
+    lines = [
+        "# Table 1: maximum of the seed-averaged return",
+        "",
+        ("**max avg return**: the maximum over evaluation steps of the return averaged over the seeds evaluated at "
+         "that step (the paper's Table 1; bold: best of the task); **at step (seeds)**: where it was reached and over "
+         "how many of the configuration's seeds. **final return IQM [95% CI]**: interquartile mean over seeds of each "
+         f"seed's return at its last evaluation, with a percentile-bootstrap interval ({N_BOOT} resamples); "
+         "**final steps**: the steps of those last evaluations. Returns are means over each evaluation's episodes; "
+         "missing evaluations are left out."),
+        "",
+        "| task | configuration | max avg return | at step (seeds) | final return IQM [95% CI] | seeds | final steps |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        best = _fmt(r["max_avg_return"])
+        if r["task"] in several and r["max_avg_return"] == best_per_task[r["task"]]:
+            best = f"**{best}**"
+        at = "–" if r["max_avg_step"] is None else f"{r['max_avg_step']} ({r['max_avg_seeds']}/{r['n_seeds']})"
+        final = f"{_fmt(r['final_iqm'])} [{_fmt(r['final_ci_low'])}, {_fmt(r['final_ci_high'])}]"
+        if r["final_step_min"] is None:
+            steps = "–"
+        elif r["final_step_min"] == r["final_step_max"]:
+            steps = str(r["final_step_min"])
+        else:
+            steps = f"{r['final_step_min']}–{r['final_step_max']}"
+        lines.append(f"| {r['task']} | {r['configuration']} | {best} | {at} | {final} | {r['n_seeds']} | {steps} |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.1f}"
+
+
+def _format_steps(x: float, _pos: int) -> str:
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
+
+
+def _file_safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
+def _configuration_order(label: str) -> tuple[int, str]:
+    actor = label.split(" ", 1)[0]
+    order = list(ACTORS)
+    return (order.index(actor) if actor in order else len(order), label)
+
+
+def _actor_defaults(actor: str) -> dict[str, Any]:
+    cls = ACTORS.get(actor)
+    if cls is None:
+        return {}
+    allowed = actor_options(actor)
+    defaults: dict[str, Any] = {}
+    for klass in ((SpikingActor, cls) if issubclass(cls, SpikingActor) else (cls,)):
+        for p in inspect.signature(klass.__init__).parameters.values():
+            if p.name in allowed and p.default is not inspect.Parameter.empty:
+                defaults[p.name] = _plain(p.default)
+    return defaults
+
+
+def _plain(value: Any) -> Any:
+    """The value as JSON would store it (tuples become lists), for comparing with a config."""
+    return json.loads(json.dumps(value))
+
+
+def _format_option(value: Any) -> str:
+    if isinstance(value, list):
+        return "[" + ", ".join(_format_option(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)

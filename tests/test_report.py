@@ -1,0 +1,160 @@
+"""`mdcsan report` on synthetic run folders: Table 1 numbers computed by hand, figures, errors, CLI."""
+
+import argparse
+import csv
+import json
+import math
+
+import pytest
+
+from mdcsan.analysis import report
+from mdcsan.analysis.report import configuration_label, load_run, make_report
+from mdcsan.errors import UserError
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def write_run(path, env, actor, seeds, rows, options=None):
+    """A run folder as training writes it; ``rows`` are (seed, step, return_mean) with the return
+    given as text, so that empty cells and 'nan' can be written."""
+    path.mkdir(parents=True)
+    config = {"env": env, "actor": actor, "actor_options": options or {}, "seeds": seeds,
+              "total_steps": 40000, "eval_every": 10000}
+    (path / "config.json").write_text(json.dumps(config))
+    with (path / "evaluations.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["seed", "step", "return_mean", "return_std", "length_mean", "wall_s"])
+        for seed, step, ret in rows:
+            w.writerow([seed, step, ret, "1.0", "1000", "0.5"])
+    return path
+
+
+@pytest.fixture
+def runs(tmp_path):
+    # mdc-san on Hopper in two folders (seeds 0, 1 and seed 2), merged:
+    #   step 10000: seeds 0, 1, 2 -> (100 + 300 + 200) / 3 = 200
+    #   step 20000: seed 1 missing (empty cell) -> (300 + 400) / 2 = 350
+    #   step 30000: seed 1 stopped early -> (500 + 600) / 2 = 550   <- max, over 2 of 3 seeds
+    #   step 40000: seed 2 'nan' -> no value at this step
+    # final returns: seed 0 500 @30000, seed 1 300 @10000, seed 2 600 @30000 -> IQM (n=3, no cut) 466.67
+    a = write_run(tmp_path / "a", "Hopper-v5", "mdc-san", [0, 1],
+                  [(0, 10000, "100"), (0, 20000, "300"), (0, 30000, "500"), (1, 10000, "300"), (1, 20000, "")])
+    b = write_run(tmp_path / "b", "Hopper-v5", "mdc-san", [2],
+                  [(2, 10000, "200"), (2, 20000, "400"), (2, 30000, "600"), (2, 40000, "nan")])
+    # dan on Hopper: averages 60, 70 -> max 70 at 20000; finals 80, 60 -> IQM 70, CI [60, 80]
+    c = write_run(tmp_path / "c", "Hopper-v5", "dan", [0, 1],
+                  [(0, 10000, "50"), (0, 20000, "80"), (1, 10000, "70"), (1, 20000, "60")])
+    # lif-san with a non-default coding on another task
+    d = write_run(tmp_path / "d", "Walker2d-v5", "lif-san", [0],
+                  [(0, 10000, "10"), (0, 20000, "30"), (0, 30000, "20")], options={"coding": "pop-det"})
+    return [a, b, c, d]
+
+
+def read_table(path):
+    with path.open(newline="") as f:
+        return {(r["task"], r["configuration"]): r for r in csv.DictReader(f)}
+
+
+def test_table_one_numbers_by_hand(runs, tmp_path):
+    out = tmp_path / "out"
+    written = make_report(runs, out, smooth=3)
+    table = read_table(written["table_csv"])
+    assert set(table) == {("Hopper-v5", "mdc-san"), ("Hopper-v5", "dan"), ("Walker2d-v5", "lif-san (coding=pop-det)")}
+
+    mdc = table[("Hopper-v5", "mdc-san")]
+    assert float(mdc["max_avg_return"]) == pytest.approx(550.0)
+    assert (mdc["max_avg_step"], mdc["max_avg_seeds"], mdc["n_seeds"]) == ("30000", "2", "3")
+    assert float(mdc["final_iqm"]) == pytest.approx(1400 / 3)
+    assert float(mdc["final_ci_low"]) <= float(mdc["final_iqm"]) <= float(mdc["final_ci_high"])
+    assert (mdc["final_step_min"], mdc["final_step_max"]) == ("10000", "30000")
+    assert mdc["runs"].split(";") == [str(runs[0]), str(runs[1])]
+
+    dan = table[("Hopper-v5", "dan")]
+    assert float(dan["max_avg_return"]) == 70.0 and dan["max_avg_step"] == "20000"
+    assert float(dan["final_iqm"]) == 70.0
+    assert (float(dan["final_ci_low"]), float(dan["final_ci_high"])) == (60.0, 80.0)
+
+    lif = table[("Walker2d-v5", "lif-san (coding=pop-det)")]
+    assert float(lif["max_avg_return"]) == 30.0 and lif["actor"] == "lif-san"
+    assert [r["configuration"] for r in written["rows"]] == ["dan", "mdc-san", "lif-san (coding=pop-det)"]
+
+    md = written["table_md"].read_text()
+    assert "| Hopper-v5 | mdc-san | **550.0** | 30000 (2/3) | 466.7 [" in md
+    assert "| Hopper-v5 | dan | 70.0 | 20000 (2/2) | 70.0 [60.0, 80.0] | 2 | 20000 |" in md
+    assert "| 10000–30000 |" in md
+
+
+def test_every_figure_is_written(runs, tmp_path):
+    written = make_report(runs, tmp_path / "out")
+    assert set(written["figures"]) == {"Hopper-v5", "Walker2d-v5"}
+    for path in [*written["figures"].values(), written["table_md"], written["table_csv"]]:
+        assert path.is_file() and path.parent == tmp_path / "out"
+    for path in written["figures"].values():
+        assert path.read_bytes()[:8] == PNG_MAGIC and path.stat().st_size > 10_000
+    assert written["figures"]["Hopper-v5"].name == "curves_Hopper-v5.png"
+
+
+def test_labels_name_only_options_that_differ_from_the_actor_default():
+    assert configuration_label("mdc-san", {"coding": "pop", "neuron": "dn", "timesteps": 5}) == "mdc-san"
+    assert configuration_label("lif-san", {"neuron": "lif"}) == "lif-san"
+    assert configuration_label("mdc-san", {"timesteps": 8, "neuron": "lif", "coding": "pop-poi"}) == \
+        "mdc-san (coding=pop-poi, neuron=lif, timesteps=8)"
+    assert configuration_label("mdc-san", {"theta": [-0.172, 0.529, 0.021, 0.132]}) == "mdc-san"
+    assert configuration_label("dan", {"hidden_sizes": [64, 64]}) == "dan (hidden_sizes=[64, 64])"
+
+
+def test_missing_values_are_nan_and_bad_ones_name_the_file(tmp_path):
+    run = load_run(write_run(tmp_path / "r", "Hopper-v5", "dan", [0], [(0, 10000, ""), (0, 20000, "5")]))
+    assert math.isnan(run.evaluations[0]["return_mean"]) and run.evaluations[1]["return_mean"] == 5.0
+    bad = write_run(tmp_path / "bad", "Hopper-v5", "dan", [0], [(0, 10000, "lots")])
+    with pytest.raises(UserError, match=r"bad.*evaluations.csv, line 2"):
+        load_run(bad)
+
+
+@pytest.mark.parametrize("problem", ["missing", "file", "no-config", "no-evaluations", "empty", "bad-config",
+                                     "foreign-seed", "twice"])
+def test_errors_name_the_folder(tmp_path, problem):
+    target = tmp_path / "run7"
+    if problem == "file":
+        target.write_text("x")
+    elif problem == "no-config":
+        target.mkdir()
+    elif problem == "no-evaluations":
+        write_run(target, "Hopper-v5", "dan", [0], []).joinpath("evaluations.csv").unlink()
+    elif problem == "empty":
+        write_run(target, "Hopper-v5", "dan", [0], [])
+    elif problem == "bad-config":
+        write_run(target, "Hopper-v5", "dan", [0], [(0, 1, "1")]).joinpath("config.json").write_text("[1]")
+    elif problem == "foreign-seed":
+        write_run(target, "Hopper-v5", "dan", [0], [(5, 1, "1")])
+    elif problem == "twice":
+        write_run(target, "Hopper-v5", "dan", [0], [(0, 1, "1"), (0, 1, "2")])
+    with pytest.raises(UserError, match="run7"):
+        make_report([target], tmp_path / "out")
+
+
+def test_pooled_seeds_must_be_distinct(tmp_path):
+    a = write_run(tmp_path / "a", "Hopper-v5", "dan", [0], [(0, 10, "1")])
+    b = write_run(tmp_path / "b", "Hopper-v5", "dan", [0], [(0, 10, "2")])
+    with pytest.raises(UserError, match=r"seed 0 of Hopper-v5 dan is in both .*a and .*b"):
+        make_report([a, b], tmp_path / "out")
+    with pytest.raises(UserError, match="given twice"):
+        make_report([a, a], tmp_path / "out")
+    with pytest.raises(UserError, match="--smooth"):
+        make_report([a], tmp_path / "out", smooth=0)
+
+
+def test_cli_plumbing(runs, tmp_path, capsys):
+    parser = argparse.ArgumentParser(prog="mdcsan")
+    report.add_parser(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "cli"
+    args = parser.parse_args(["report", *map(str, runs), "--out", str(out), "--smooth", "2"])
+    assert (args.smooth, args.out, len(args.run_dirs)) == (2, out, 4)
+    assert args.func(args) == 0
+    assert {p.name for p in out.iterdir()} == {"curves_Hopper-v5.png", "curves_Walker2d-v5.png", "table.md",
+                                               "table.csv"}
+    assert str(out / "table.md") in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        parser.parse_args(["report", str(runs[0])])  # --out is required
+    with pytest.raises(SystemExit):
+        parser.parse_args(["report", "--out", str(out)])  # at least one RUN_DIR
