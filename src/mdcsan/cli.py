@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "mdcsan.evaluate",
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
+    "mdcsan.analysis.energy",
 )
 
 

@@ -97,10 +97,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=10, help="episodes per seed (default 10)")
     p.add_argument("--seed", type=int, nargs="+", default=None, dest="seeds", help="only these seeds")
     p.add_argument("--seed-base", type=int, default=0, help="reset seed of the first episode (default 0)")
+    p.add_argument("--video", type=Path, metavar="OUT.mp4",
+                   help="instead, render one episode (reset with SEED_BASE) of the first seed given, or the lowest, "
+                   "offscreen to an MP4 file")
+    p.add_argument("--max-steps", type=int, default=1000, help="longest video episode, in steps (default 1000)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.video is not None:
+        from .video import render_episode
+
+        policy = load_policy(args.run_dir, args.seeds[0] if args.seeds else None)
+        path = render_episode(policy.env_id, policy.act, args.video, seed=args.seed_base, max_steps=args.max_steps)
+        print(f"seed {policy.seed}: wrote {path}")
+        return 0
     results = evaluate_run(args.run_dir, args.episodes, args.seeds, args.seed_base)
     print(f"{'seed':>6} {'return_mean':>12} {'return_std':>11} {'length_mean':>12}")
     for s, r in results.items():

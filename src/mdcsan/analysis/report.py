@@ -32,6 +32,7 @@ from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, SpikingActor, actor_options
 from ..errors import UserError
+from . import energy
 from .stats import (
     final_returns,
     iqm,
@@ -110,7 +111,9 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -
         smooth: width, in evaluations, of the centred moving average applied to each curve (1: none).
 
     Returns:
-        ``{"figures": {task: path}, "table_md": path, "table_csv": path, "rows": [table row dicts]}``.
+        ``{"figures": {task: path}, "table_md": path, "table_csv": path, "rows": [table row dicts],
+        "energy": [paths]}``; the energy table and figure (``mdcsan energy``) of every spiking run
+        whose evaluations recorded firing rates.
     """
     if smooth < 1:
         raise UserError(f"--smooth must be at least 1 (1 means no smoothing), got {smooth}")
@@ -136,7 +139,23 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
     table_md.write_text(_markdown(rows))
-    return {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
+    written = {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
+    written["energy"] = []
+    for d in run_dirs:
+        if _has_firing_rates(Path(d)):
+            run = load_run(Path(d))
+            stem = out / f"energy_{_file_safe(run.task)}_{_file_safe(run.configuration)}"
+            rows_e = energy.energy_table(d)
+            energy.write_csv(rows_e, stem.with_suffix(".csv"))
+            energy.plot(rows_e, stem.with_suffix(".png"))
+            written["energy"] += [stem.with_suffix(".csv"), stem.with_suffix(".png")]
+    return written
+
+
+def _has_firing_rates(run_dir: Path) -> bool:
+    """A spiking run whose evaluations recorded firing rates (energy needs them)."""
+    path = run_dir / "firing_rates.csv"
+    return path.exists() and len(path.read_text().splitlines()) > 1
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -164,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
         print(path)
     print(written["table_md"])
     print(written["table_csv"])
+    for path in written["energy"]:
+        print(path)
     return 0
 
 

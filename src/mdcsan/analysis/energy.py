@@ -1,0 +1,294 @@
+"""Synaptic operations and energy per action, the spiking actors against DAN and Pop-DAN.
+
+What is counted, for one action (one forward pass of one observation; T timesteps for a spiking
+actor, one pass for an MLP):
+
+- **Synaptic operations of the dense layers.** A layer ``in -> out`` fed by spikes costs one
+  accumulate (AC) per presynaptic spike and postsynaptic neuron: ``spikes * out`` ACs, where
+  ``spikes`` is the number of spikes its ``in`` inputs emit over the T steps. A layer fed by analog
+  values costs ``in * out`` multiply-accumulates (MAC). With the ``pop`` coding the first layer's
+  input ``A`` is the same at every step, so ``W1 A + b1`` is computed once per forward pass
+  (hoisted, DESIGN.md section 5): ``in * out`` MACs, reported as ``mac``; the naive figure, the same
+  product recomputed at each of the T steps, ``T * in * out``, is reported as ``mac_naive``.
+- **Encoder** (population actors): one MAC per Gaussian activation, ``N * J`` (its ``exp`` is not
+  costed separately); ``poi``: one MAC per state dimension for the linear map onto [0, 1].
+- **Decoder** (population actors): one MAC per output neuron, ``M * J_out``, for
+  ``a_m = w_m . fr_m + b_m``.
+
+Not counted, for every actor alike: biases, activation functions (ReLU, tanh), neuron state
+updates (including the ``pop-det`` coder's pseudo-voltage), random numbers of the stochastic
+codings, and memory traffic. The AC count is what event-driven (neuromorphic) hardware performs;
+a GPU runs dense products whatever the spikes.
+
+Energy is an estimate at 45 nm for 32-bit floating point (Horowitz, ISSCC 2014): 0.9 pJ per AC,
+4.6 pJ per MAC (3.7 pJ multiply + 0.9 pJ add).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..actors import DAN, Actor, PopDAN, SpikingActor, make_actor
+from ..errors import UserError
+
+#: Energy of one 32-bit floating-point accumulate at 45 nm, in pJ (Horowitz 2014).
+E_AC_PJ = 0.9
+#: Energy of one 32-bit floating-point multiply-accumulate at 45 nm, in pJ (Horowitz 2014).
+E_MAC_PJ = 4.6
+
+#: Columns of the energy table, in order (``rate_*`` are the firing rates the counts come from).
+TABLE_FIELDS = (
+    "seed", "step", "actor", "coding", "timesteps",
+    "rate_input", "rate_hidden1", "rate_hidden2", "rate_output",
+    "encoder_mac", "synaptic_ac", "synaptic_mac", "synaptic_mac_naive", "decoder_mac",
+    "ac", "mac", "mac_naive", "energy_pj", "energy_naive_pj",
+    "dan_mac", "dan_energy_pj", "pop_dan_mac", "pop_dan_energy_pj",
+    "dan_over_actor", "pop_dan_over_actor",
+)
+
+
+def energy_pj(ac: float, mac: float) -> float:
+    """Estimated energy in pJ of ``ac`` accumulates and ``mac`` multiply-accumulates."""
+    return E_AC_PJ * ac + E_MAC_PJ * mac
+
+
+def count_ops(layer_sizes: Sequence[tuple[int, int]], input_spikes: Sequence[float | None],
+              timesteps: int = 1) -> dict[str, float]:
+    """Synaptic operations of a stack of dense layers over one forward pass of ``timesteps`` steps.
+
+    ``layer_sizes[l] = (in_l, out_l)``. ``input_spikes[l]`` is the number of spikes layer l
+    receives over the whole pass (summed over its ``in_l`` inputs and the T steps), or ``None``
+    where layer l's input is analog and the same at every step (computed once).
+
+    Returns ``{"ac": sum of spikes_l * out_l over spike-fed layers, "mac": sum of in_l * out_l over
+    analog layers, "mac_naive": timesteps * mac}``.
+    """
+    if len(layer_sizes) != len(input_spikes):
+        raise ValueError(f"one input spike count per layer: {len(layer_sizes)} layers, "
+                         f"{len(input_spikes)} counts")
+    if timesteps < 1:
+        raise ValueError(f"timesteps must be at least 1, got {timesteps}")
+    ac = mac = 0.0
+    for (n_in, n_out), spikes in zip(layer_sizes, input_spikes):
+        if spikes is None:
+            mac += n_in * n_out
+        else:
+            if not 0 <= spikes <= n_in * timesteps:
+                raise ValueError(f"a layer with {n_in} inputs receives between 0 and {n_in * timesteps} "
+                                 f"spikes in {timesteps} steps, got {spikes}")
+            ac += spikes * n_out
+    return {"ac": ac, "mac": mac, "mac_naive": timesteps * mac}
+
+
+def _layer_sizes(layers: Sequence[Any]) -> list[tuple[int, int]]:
+    return [(layer.in_features, layer.out_features) for layer in layers]
+
+
+def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """Operations and energy per action of ``actor`` (any actor of :func:`mdcsan.actors.make_actor`).
+
+    ``rates`` (spiking actors only) maps each layer whose spikes feed a dense layer to its firing
+    rate, the mean spikes per neuron and timestep: ``"input"`` (spiking codings, not ``pop``) and
+    every hidden layer (``"hidden1"``, ``"hidden2"``); other entries are ignored. A layer of n
+    neurons at rate r emits ``r * n * T`` spikes per action.
+
+    Returns a flat dict: ``actor``, ``timesteps`` (1 for MLPs), ``encoder_mac``, ``synaptic_ac``,
+    ``synaptic_mac``, ``synaptic_mac_naive``, ``decoder_mac``, the totals ``ac``, ``mac``,
+    ``mac_naive`` and ``energy_pj``, ``energy_naive_pj`` (see the module docstring).
+    """
+    if isinstance(actor, SpikingActor):
+        t = actor.timesteps
+        sizes = _layer_sizes(actor.layers)
+        presynaptic = ["input", *actor.layer_names[:-1]]
+        analog = {"input"} if actor.coding == "pop" else set()
+        rates = dict(rates or {})
+        needed = [name for name in presynaptic if name not in analog]
+        missing = [name for name in needed if name not in rates]
+        if missing:
+            raise UserError(f"{actor.name} with the {actor.coding!r} coding needs the firing rates of "
+                            f"{', '.join(missing)}; give a rate for each of {', '.join(needed)}")
+        spikes: list[float | None] = []
+        for name, (n_in, _) in zip(presynaptic, sizes):
+            if name in analog:
+                spikes.append(None)
+                continue
+            rate = float(rates[name])
+            if not 0.0 <= rate <= 1.0:
+                raise UserError(f"firing rate of {name} must lie in [0, 1] (spikes per neuron and "
+                                f"timestep), got {rate}")
+            spikes.append(rate * n_in * t)
+        synaptic = count_ops(sizes, spikes, t)
+        encoder = actor.obs_dim if actor.encoder is None else actor.obs_dim * actor.encoder.pop_size
+        decoder = actor.act_dim * actor.decoder.group_size
+    elif isinstance(actor, PopDAN):
+        t = 1
+        synaptic = count_ops(_layer_sizes(actor.mlp.layers), [None] * len(actor.mlp.layers))
+        encoder = actor.obs_dim * actor.encoder.pop_size
+        decoder = actor.act_dim * actor.decoder.group_size
+    elif isinstance(actor, DAN):
+        t = 1
+        synaptic = count_ops(_layer_sizes(actor.mlp.layers), [None] * len(actor.mlp.layers))
+        encoder = decoder = 0
+    else:
+        raise TypeError(f"no operation count for actor {type(actor).__name__}")
+    mac = encoder + synaptic["mac"] + decoder
+    mac_naive = encoder + synaptic["mac_naive"] + decoder
+    return {
+        "actor": actor.name, "timesteps": t,
+        "encoder_mac": float(encoder), "synaptic_ac": synaptic["ac"], "synaptic_mac": synaptic["mac"],
+        "synaptic_mac_naive": synaptic["mac_naive"], "decoder_mac": float(decoder),
+        "ac": synaptic["ac"], "mac": float(mac), "mac_naive": float(mac_naive),
+        "energy_pj": energy_pj(synaptic["ac"], mac), "energy_naive_pj": energy_pj(synaptic["ac"], mac_naive),
+    }
+
+
+def _read_config(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise UserError(f"{run_dir} is not a run folder (no config.json): pass a folder written by `mdcsan train`")
+    try:
+        config = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise UserError(f"{path} is not valid JSON ({err}); restore it from the run") from err
+    missing = [k for k in ("actor", "seeds", "obs_dim", "act_dim") if k not in config]
+    if missing:
+        raise UserError(f"{path} lacks {', '.join(missing)}: pass a folder written by `mdcsan train`")
+    return config
+
+
+def _last_rates(path: Path, seeds: Sequence[int]) -> dict[int, tuple[int, dict[str, float]]]:
+    """``{seed: (last evaluation step, {layer: rate})}`` from a ``seed,step,layer,rate`` CSV."""
+    if not path.is_file():
+        raise UserError(f"no {path.name} in {path.parent}: firing rates are written at each evaluation; "
+                        "let the run reach its first evaluation")
+    by_seed: dict[int, dict[int, dict[str, float]]] = {}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        absent = {"seed", "step", "layer", "rate"} - set(reader.fieldnames or ())
+        if absent:
+            raise UserError(f"{path} lacks the columns {', '.join(sorted(absent))}; "
+                            "its header must be seed,step,layer,rate")
+        for line, row in enumerate(reader, start=2):
+            try:
+                seed, step, rate = int(row["seed"]), int(row["step"]), float(row["rate"])
+            except (TypeError, ValueError) as err:
+                raise UserError(f"{path}, line {line}: cannot read {row} ({err}); fix or delete that line") from err
+            by_seed.setdefault(seed, {}).setdefault(step, {})[row["layer"]] = rate
+    absent_seeds = [s for s in seeds if s not in by_seed]
+    if absent_seeds:
+        raise UserError(f"{path} has no firing rates for seed(s) {', '.join(map(str, absent_seeds))} of the run; "
+                        "let the run reach its first evaluation")
+    return {s: (max(by_seed[s]), by_seed[s][max(by_seed[s])]) for s in seeds}
+
+
+def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
+    """One row per seed of a spiking run: the operations and energy per action of its policy at the
+    last evaluation step (from ``firing_rates.csv``), beside those of ``dan`` and ``pop-dan`` of the
+    same task sizes, hidden sizes and population sizes. Columns: :data:`TABLE_FIELDS`
+    (``*_over_actor``: energy of that MLP divided by the spiking actor's)."""
+    run_dir = Path(run_dir)
+    config = _read_config(run_dir)
+    name, options = config["actor"], dict(config.get("actor_options") or {})
+    obs_dim, act_dim = int(config["obs_dim"]), int(config["act_dim"])
+    try:
+        actor = make_actor(name, obs_dim, act_dim, **options)
+    except (ValueError, TypeError) as err:
+        raise UserError(f"cannot rebuild the actor of {run_dir / 'config.json'}: {err}") from err
+    if not isinstance(actor, SpikingActor):
+        raise UserError(f"{run_dir} holds a {name!r} run, which does not spike; `mdcsan energy` compares a "
+                        "spiking run (mdc-san, lif-san) with dan and pop-dan: pass a spiking run folder")
+    hidden = actor.options["hidden_sizes"]
+    dan = actor_ops(make_actor("dan", obs_dim, act_dim, hidden_sizes=hidden))
+    pop_dan = actor_ops(make_actor("pop-dan", obs_dim, act_dim, hidden_sizes=hidden,
+                                   pop_size=actor.options["pop_size"], out_pop_size=actor.options["out_pop_size"]))
+    rows = []
+    for seed, (step, rates) in _last_rates(run_dir / "firing_rates.csv", [int(s) for s in config["seeds"]]).items():
+        ops = actor_ops(actor, rates)
+        row: dict[str, Any] = {"seed": seed, "step": step, "coding": actor.coding}
+        row.update({f"rate_{layer}": rates.get(layer) for layer in ("input", "hidden1", "hidden2", "output")})
+        row.update(ops)
+        row.update({"dan_mac": dan["mac"], "dan_energy_pj": dan["energy_pj"], "pop_dan_mac": pop_dan["mac"],
+                    "pop_dan_energy_pj": pop_dan["energy_pj"],
+                    "dan_over_actor": dan["energy_pj"] / ops["energy_pj"],
+                    "pop_dan_over_actor": pop_dan["energy_pj"] / ops["energy_pj"]})
+        rows.append({k: row[k] for k in TABLE_FIELDS})
+    return rows
+
+
+def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """Write the table rows (:data:`TABLE_FIELDS`) to ``path``."""
+    with Path(path).open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def plot(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """Bar chart of operations (AC, MAC) and energy per action, the run's spiking actor (mean over
+    seeds, one dot per seed) against ``pop-dan`` and ``dan``; saved to ``path``."""
+    from matplotlib.figure import Figure
+
+    label = f"{rows[0]['actor']} ({rows[0]['coding']})"
+    names = [label, "pop-dan", "dan"]
+    def mean(key: str) -> float:
+        return sum(r[key] for r in rows) / len(rows)
+
+    ac = [mean("ac"), 0.0, 0.0]
+    mac = [mean("mac"), rows[0]["pop_dan_mac"], rows[0]["dan_mac"]]
+    energy_nj = [mean("energy_pj") / 1e3, rows[0]["pop_dan_energy_pj"] / 1e3, rows[0]["dan_energy_pj"] / 1e3]
+    fig = Figure(figsize=(9, 3.6), layout="constrained")
+    ax_ops, ax_e = fig.subplots(1, 2)
+    x = range(len(names))
+    ax_ops.bar([i - 0.2 for i in x], ac, width=0.4, label="AC (spike-driven)")
+    ax_ops.bar([i + 0.2 for i in x], mac, width=0.4, label="MAC")
+    ax_ops.set(xticks=list(x), xticklabels=names, ylabel="operations per action")
+    ax_ops.legend()
+    ax_e.bar(list(x), energy_nj, color=["tab:green", "tab:gray", "tab:gray"])
+    ax_e.plot([0] * len(rows), [r["energy_pj"] / 1e3 for r in rows], "k.", label="one seed (bar: mean)")
+    ax_e.set(xticks=list(x), xticklabels=names, ylabel="energy per action (nJ), 45 nm estimate")
+    ax_e.legend()
+    fig.suptitle(f"Operations and energy per action (T = {rows[0]['timesteps']}; "
+                 f"{E_AC_PJ} pJ/AC, {E_MAC_PJ} pJ/MAC)")
+    fig.savefig(path, dpi=120)
+
+
+def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The table as aligned text: per seed, the spiking actor's ACs, MACs and energy (nJ) against
+    pop-dan and dan."""
+    header = ["seed", "step", "AC", "MAC", "MAC naive", "energy nJ", "pop-dan nJ", "dan nJ",
+              "pop-dan/actor", "dan/actor"]
+    body = [[str(r["seed"]), str(r["step"]), f"{r['ac']:.0f}", f"{r['mac']:.0f}", f"{r['mac_naive']:.0f}",
+             f"{r['energy_pj'] / 1e3:.2f}", f"{r['pop_dan_energy_pj'] / 1e3:.2f}", f"{r['dan_energy_pj'] / 1e3:.2f}",
+             f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}"] for r in rows]
+    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
+    return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(line, widths)) for line in [header, *body])
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``mdcsan energy RUN_DIR [--out DIR] [--json]``."""
+    p = subparsers.add_parser(
+        "energy", help="synaptic operations and energy per action of a spiking run, against dan and pop-dan",
+        description="Count the operations per action of each seed's policy from the firing rates of the "
+                    "run's last evaluation (ACs for spikes, MACs for analog products) and estimate their "
+                    f"energy at 45 nm ({E_AC_PJ} pJ per AC, {E_MAC_PJ} pJ per MAC, Horowitz 2014), beside "
+                    "dan and pop-dan of the same sizes.")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a spiking run folder written by `mdcsan train`")
+    p.add_argument("--out", metavar="DIR", type=Path, help="write energy.csv and energy.png into DIR")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a text table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The ``energy`` subcommand: print the table, and write CSV and figure with ``--out``."""
+    rows = energy_table(args.run_dir)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_csv(rows, args.out / "energy.csv")
+        plot(rows, args.out / "energy.png")
+    print(json.dumps(rows, indent=2) if args.json else format_table(rows))
+    return 0
