@@ -15,6 +15,7 @@ from .errors import UserError
 COMMAND_MODULES = (
     "mdcsan.train",
     "mdcsan.evaluate",
+    "mdcsan.popsan",
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
     "mdcsan.analysis.energy",
