@@ -83,3 +83,28 @@ def test_policy_delay_and_polyak():
     assert "actor_loss" in m2
     for p_t, p0, p in zip(td3.actor_target.parameters(), target_before, td3.actor.parameters()):
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
+
+
+def test_bf16_mixed_update_tracks_fp32():
+    """bf16 matrix products with fp32 weights, optimiser and neuron state: the first update's
+    losses agree with fp32's to bf16 accuracy, and parameters stay fp32."""
+    from mdcsan.td3 import TD3Config
+
+    results = []
+    for precision in ("fp32", "bf16-mixed"):
+        td3 = build("mdc-san", seeds=(0, 1))
+        td3.cfg = TD3Config(actor_lr=1e-3, policy_delay=1, precision=precision)
+        torch.manual_seed(0)
+        results.append(td3.update(batch(2, b=64)))
+        assert all(p.dtype == torch.float32 for p in td3.actor.parameters())
+    torch.testing.assert_close(results[1]["critic_loss"], results[0]["critic_loss"], rtol=0.05, atol=1e-3)
+    torch.testing.assert_close(results[1]["actor_loss"], results[0]["actor_loss"], rtol=0.05, atol=1e-2)
+
+
+def test_unknown_precision():
+    import pytest
+    from mdcsan.td3 import TD3Config
+
+    b = build()
+    with pytest.raises(ValueError, match="fp32, bf16-mixed"):
+        TD3(b.actor, b.critic, b.norm, TD3Config(precision="fp16"))

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from .coding import GroupDecoder, PopEncoder, check_coding, poisson_probability, spike_trains
 from .ensemble import EnsembleLinear, EnsembleMLP, seed_generators
-from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN
+from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, run_layer, run_layer_fused
 
 
 class Actor(nn.Module, abc.ABC):
@@ -153,6 +153,7 @@ class SpikingActor(Actor):
             for n in sizes[1:]
         )
         self.layer_names = [f"hidden{i + 1}" for i in range(len(hidden_sizes))] + ["output"]
+        self._run_layer = run_layer
 
     def stimulation(self, obs: Tensor) -> Tensor:
         """Encoder output ``[E, B, K]``: population activity, or firing probabilities for ``poi``."""
@@ -164,16 +165,14 @@ class SpikingActor(Actor):
             return a.unsqueeze(1).expand(a.shape[0], self.timesteps, *a.shape[1:])
         return spike_trains(a, self.coding, self.timesteps, self.det_threshold, generator)
 
-    def _run_layer(self, neuron: nn.Module, syn: Tensor, constant: bool) -> Tensor:
-        """Spikes ``[E, T, B, n]`` of one layer given its synaptic input, ``[E, B, n]`` when
-        ``constant`` else ``[E, T, B, n]``."""
-        first = syn if constant else syn[:, 0]
-        state = neuron.initial_state(first)
-        out = []
-        for t in range(self.timesteps):
-            o, state = neuron.step(syn if constant else syn[:, t], state)
-            out.append(o)
-        return torch.stack(out, dim=1)
+    def set_fused(self, fused: bool) -> "SpikingActor":
+        """Run the neuron timesteps through :func:`~mdcsan.neurons.run_layer_fused` (compiled)
+        instead of the plain loop. Same results; an execution choice, not part of the model."""
+        if fused:
+            # one graph per layer shape, grad mode, autocast state and batch-size class
+            torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+        self._run_layer = run_layer_fused if fused else run_layer
+        return self
 
     def forward_with_stats(self, obs, generator: torch.Generator | None = None):
         self.check_obs(obs)
@@ -181,18 +180,20 @@ class SpikingActor(Actor):
         t = self.timesteps
         a = self.stimulation(obs)
         stats: dict[str, Tensor] = {}
+        # synaptic inputs come back in the matmul precision (bf16 under autocast); neuron state
+        # stays in the observation's precision
         if self.coding == "pop":
-            syn, constant = self.layers[0](a), True
+            syn, constant = self.layers[0](a).to(obs.dtype), True
         else:
             spikes = spike_trains(a, self.coding, t, self.det_threshold, generator)
             stats["input"] = spikes.detach().mean(dim=(1, 3))
-            syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
+            syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
             constant = False
         for i, neuron in enumerate(self.neurons):
-            spikes = self._run_layer(neuron, syn, constant)
+            spikes = self._run_layer(neuron, syn, t, constant)
             stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
-                syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
+                syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
                 constant = False
         fr = spikes.mean(dim=1)  # firing rate over T: [E, B, M * J_out]
         return self.act_limit * torch.tanh(self.decoder(fr)), stats

@@ -29,26 +29,16 @@ LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
 NEURON_KINDS = ("dn", "lif", "dn-learnable")
 
 
-class _RectSpike(torch.autograd.Function):
-    """Heaviside spike ``O = V > V_th`` whose gradient is the paper's rectangular pseudo-gradient
-    (Eq. 11): ``z(V) = 1 if |V - V_th| < w else 0``."""
-
-    @staticmethod
-    def forward(ctx, v: Tensor, threshold: float, window: float) -> Tensor:
-        ctx.save_for_backward(v)
-        ctx.threshold, ctx.window = threshold, window
-        return (v > threshold).to(v.dtype)
-
-    @staticmethod
-    def backward(ctx, grad_out: Tensor):
-        (v,) = ctx.saved_tensors
-        inside = (v - ctx.threshold).abs() < ctx.window
-        return grad_out * inside.to(grad_out.dtype), None, None
-
-
 def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5) -> Tensor:
-    """Spikes ``(v > threshold)`` as floats, with gradient 1 where ``|v - threshold| < window``."""
-    return _RectSpike.apply(v, threshold, window)
+    """Spikes ``O = (v > threshold)`` as floats, whose gradient is the paper's rectangular
+    pseudo-gradient (Eq. 11): ``dO/dV = 1 if |v - threshold| < window else 0``.
+
+    Written as ``H(v - th) + z(v) * (v - sg(v))``, with ``sg`` stop-gradient: the second term is
+    exactly zero in the forward pass and carries ``z(v)`` backward. Plain tensor operations, so
+    TorchInductor can fuse it into the neuron chain.
+    """
+    inside = ((v - threshold).abs() < window).to(v.dtype)
+    return (v > threshold).to(v.dtype) + inside * (v - v.detach())
 
 
 class LIFState(NamedTuple):
@@ -188,6 +178,25 @@ class LearnableDN(DN):
     def thetas(self) -> Tensor:
         """``[4, E, 1, N]``: broadcasts against layer tensors ``[E, B, N]``."""
         return self.theta_param.transpose(0, 1).unsqueeze(2)
+
+
+def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
+    """Spikes ``[E, T, B, n]`` of one layer of neurons over ``timesteps`` steps from zero state,
+    given its synaptic input: ``[E, B, n]`` (the same at every step) when ``constant``, else
+    ``[E, T, B, n]``."""
+    state = neuron.initial_state(syn if constant else syn[:, 0])
+    out = []
+    for t in range(timesteps):
+        o, state = neuron.step(syn if constant else syn[:, t], state)
+        out.append(o)
+    return torch.stack(out, dim=1)
+
+
+#: :func:`run_layer` compiled by TorchInductor: the T-step chain of a dozen elementwise operations
+#: per step, forward and backward, fused into a few loops. Tested equal to :func:`run_layer`.
+#: Compiles on first use (seconds with a warm cache, a minute or more cold); batch sizes are
+#: dynamic, so acting, evaluation and updates share one compiled graph per neuron type.
+run_layer_fused = torch.compile(run_layer, dynamic=True)
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

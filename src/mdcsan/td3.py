@@ -15,6 +15,9 @@ from torch import Tensor, nn
 from .replay import RunningNorm
 
 
+PRECISIONS = ("fp32", "bf16-mixed")
+
+
 @dataclass
 class TD3Config:
     gamma: float = 0.99
@@ -24,6 +27,9 @@ class TD3Config:
     policy_delay: int = 2
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
+    #: "fp32", or "bf16-mixed": matrix products in bfloat16 under autocast; weights, optimiser
+    #: state, neuron state and losses stay float32
+    precision: str = "fp32"
 
 
 class TD3:
@@ -36,6 +42,13 @@ class TD3:
         self.actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self.updates = 0
+        if config.precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {config.precision!r}; allowed: {', '.join(PRECISIONS)}")
+
+    def autocast(self) -> torch.autocast:
+        """The matmul precision context of the update (a no-op for fp32)."""
+        device = next(self.critic.parameters()).device.type
+        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
 
     def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """One gradient step on a batch per seed (raw observations ``[E, B, obs_dim]``).
@@ -47,15 +60,16 @@ class TD3:
         obs, next_obs = self.norm.normalize(batch["obs"]), self.norm.normalize(batch["next_obs"])
         act, rew, term = batch["act"], batch["rew"], batch["term"]
 
-        with torch.no_grad():
+        with torch.no_grad(), self.autocast():
             # target policy smoothing: a' = clip(pi'(s') + clip(eps, -c, c), -1, 1)
             noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
             next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
             tq1, tq2 = self.critic_target(next_obs, next_act)
             # clipped double-Q target; termination ends bootstrapping, truncation does not
-            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2)
+            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2).float()
 
-        q1, q2 = self.critic(obs, act)
+        with self.autocast():
+            q1, q2 = (q.float() for q in self.critic(obs, act))
         critic_loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)  # [E]
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
@@ -65,7 +79,8 @@ class TD3:
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
             self.critic.requires_grad_(False)
-            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean(dim=1)  # [E]
+            with self.autocast():
+                actor_loss = -self.critic.q1(obs, self.actor(obs)).float().mean(dim=1)  # [E]
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.sum().backward()
             self.actor_opt.step()
