@@ -19,6 +19,8 @@ COMMAND_MODULES = (
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
     "mdcsan.analysis.energy",
+    "mdcsan.experiment",
+    "mdcsan.prelearn",
 )
 
 

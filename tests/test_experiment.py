@@ -1,0 +1,232 @@
+"""mdcsan experiment: the shipped grids, grid files, scaling, and real tiny grids run again,
+failing, locked, and killed then restarted."""
+
+import csv
+import dataclasses
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mdcsan.cli import build_parser, main
+from mdcsan.errors import UserError
+from mdcsan.experiment import expand_grid, load_grid, plan, run_state, scale, shipped_grids
+from mdcsan.train import TrainConfig
+
+TASKS = ["Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
+TINY_TRAIN = """
+[train]
+seeds = [0]
+total_steps = {total}
+eval_every = 100
+eval_episodes = 1
+start_steps = 50
+batch_size = 32
+buffer_size = 1000
+log_every = 50
+progress = false
+"""
+
+
+@pytest.fixture(autouse=True)
+def one_thread(monkeypatch):
+    """Training subprocesses use one thread: on a shared 2-core machine two threads spin-wait."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+
+
+def write_grid(tmp_path, tasks, actors, total):
+    path = tmp_path / "grid.toml"
+    path.write_text(f"tasks = {tasks!r}\nactors = {actors!r}\n" + TINY_TRAIN.format(total=total))
+    return path
+
+
+def eval_steps(run_dir):
+    with open(run_dir / "evaluations.csv", newline="") as f:
+        return [int(r["step"]) for r in csv.DictReader(f)]
+
+
+def summary(out):
+    """The summary a grid prints at its end."""
+    return out[out.index("experiment summary"):]
+
+
+def snapshot(run_dir):
+    return {name: (run_dir / name).read_bytes() for name in ("evaluations.csv", "log.txt", "config.json")}
+
+
+# ----- grids, without training ------------------------------------------------------------------
+@pytest.mark.parametrize("grid, names", [
+    ("paper-main", [f"{t}_{a}" for t in TASKS for a in ("dan", "pop-dan", "mdc-san_pop_dn")]),
+    ("paper-coding", [f"{t}_mdc-san_{c}_dn" for t in TASKS for c in ("pop", "pop-det", "pop-uni", "pop-poi", "poi")]),
+    ("paper-neuron", [f"{t}_mdc-san_pop_{n}" for t in TASKS for n in ("dn", "lif")]),
+])
+def test_shipped_grids_are_the_papers_experiments(grid, names):
+    configurations = expand_grid(load_grid(grid))
+    assert [c.name for c in configurations] == names
+    assert len(names) == {"paper-main": 12, "paper-coding": 20, "paper-neuron": 8}[grid]
+    for c in configurations:
+        cfg = c.train
+        assert (cfg.seeds, cfg.total_steps, cfg.eval_every, cfg.eval_episodes, cfg.start_steps) == \
+            (list(range(10)), 1_000_000, 10_000, 10, 10_000)
+        assert c.name.startswith(f"{cfg.env}_{cfg.actor}")
+        if cfg.actor in ("dan", "pop-dan"):
+            assert cfg.coding is None and cfg.neuron is None
+        else:
+            assert c.name.endswith(f"_{cfg.coding}_{cfg.neuron}")
+    assert sorted(shipped_grids()) == ["paper-coding", "paper-main", "paper-neuron"]
+
+
+def test_grid_defaults_and_spiking_only_settings(tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text('tasks = ["Hopper-v5"]\nactors = ["dan", "mdc-san", "lif-san"]\n'
+                    '[train]\ntimesteps = 8\ngamma = 1\nseeds = [1, 2]\n')
+    dan, mdc, lif = expand_grid(load_grid(path))
+    assert [c.name for c in (dan, mdc, lif)] == ["Hopper-v5_dan", "Hopper-v5_mdc-san_pop_dn",
+                                                 "Hopper-v5_lif-san_pop_lif"]
+    assert dan.train.timesteps is None and mdc.train.timesteps == 8 and lif.train.neuron == "lif"
+    assert isinstance(dan.train.gamma, float) and dan.train.seeds == [1, 2]
+    dan.train.seeds.append(3)
+    assert mdc.train.seeds == [1, 2], "configurations must not share mutable settings"
+
+
+@pytest.mark.parametrize("text, message", [
+    ('tasks = ["Hopper-v5"]\nactors = ["dan"]\nactor = "dan"', "unknown keys ['actor']"),
+    ('actors = ["dan"]', "'tasks' is missing"),
+    ('tasks = ["Hopper-v5"]\nactors = ["dqn"]', "unknown actors ['dqn']"),
+    ('tasks = ["Hopper-v5"]\nactors = ["mdc-san"]\ncodings = ["pop", "pop"]', "lists a name twice"),
+    ('tasks = ["Hopper-v5"]\nactors = ["dan"]\n[train]\ntotal_steps = "1M"', "total_steps = '1M' is not of type int"),
+    ('tasks = ["Hopper-v5"]\nactors = ["dan"]\n[train]\nenv = "Ant-v5"', "'env' is set by the grid's tasks"),
+    ('tasks = ["Hopper-v5"]\nactors = ["dan"]\n[train]\nlearning_rate = 1', "unknown setting 'learning_rate'"),
+    ('tasks = ["Hopper-v5"]\nactors = ["dan"]\n[train]\ntotal_steps = 10', "--eval-every 10000 is larger"),
+    ('tasks = ["Hopper/v5", "Hopper:v5"]\nactors = ["dan"]', "share the run folders ['Hopper-v5_dan']"),
+    ('tasks = ["Hopper-v5"\n', "not valid TOML"),
+])
+def test_grid_mistakes_are_explained(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(UserError, match="bad") as err:
+        expand_grid(load_grid(path))
+    assert message in str(err.value)
+
+
+def test_unknown_grid_name_lists_the_shipped_ones(tmp_path, capsys):
+    assert main(["experiment", str(tmp_path / "paper-mian"), "--dry-run"]) == 2
+    assert "paper-coding, paper-main, paper-neuron" in capsys.readouterr().err
+
+
+def test_scaling_flags(tmp_path, capsys):
+    full = expand_grid(load_grid("paper-main"))
+    small = scale(full, total_steps=500, seeds=[3, 4])
+    assert [c.name for c in small] == [c.name for c in full]
+    assert all((c.train.total_steps, c.train.eval_every, c.train.seeds) == (500, 500, [3, 4]) for c in small)
+    assert all(c.train.total_steps == 1_000_000 and c.train.seeds == list(range(10)) for c in full)
+    assert {c.train.eval_every for c in scale(full, total_steps=25_000)} == {10_000}
+    with pytest.raises(UserError, match="positive"):
+        scale(full, total_steps=0)
+
+    runs = tmp_path / "runs"
+    assert main(["experiment", "paper-main", "--total-steps", "500", "--seeds", "3", "4", "--runs-dir", str(runs),
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("start a new run") == 12
+    assert f"mdcsan train --run-dir {runs}/Walker2d-v5_pop-dan --env Walker2d-v5 --actor pop-dan --seeds 3 4 " \
+           "--total-steps 500 --eval-every 500 --device cpu" in out
+    assert not runs.exists(), "a dry run creates nothing"
+
+
+def test_train_flags_give_back_the_configuration(tmp_path):
+    """The command a job runs parses, through `mdcsan train`'s own parser, to its configuration."""
+    configurations = [c for g in shipped_grids() for c in scale(expand_grid(load_grid(g)), 1000, [2])]
+    odd = dataclasses.replace(configurations[2].train, tensorboard=True, progress=False, actor_lr=3e-4, timesteps=7,
+                              dn_theta="t.json", gamma=0.95)
+    configurations.append(dataclasses.replace(configurations[2], train=odd))
+    parser = build_parser()
+    for job in plan(configurations, tmp_path):
+        args = vars(parser.parse_args(["train", *job.train_args("start")]))
+        assert args.pop("run_dir") == job.run_dir
+        given = {k: v for k, v in args.items() if k not in ("func", "command")}
+        assert TrainConfig(**given) == job.configuration.train
+    assert "--resume" in plan(configurations, tmp_path)[0].train_args("resume")
+    with pytest.raises(ValueError):
+        plan(configurations, tmp_path)[0].train_args("skip")
+
+
+# ----- real grids ---------------------------------------------------------------------------------
+def test_killed_grid_restarted_runs_only_what_is_missing_and_a_rerun_skips_everything(tmp_path, capsys):
+    grid = write_grid(tmp_path, ["Pendulum-v1"], ["dan", "mdc-san"], total=200)
+    runs = tmp_path / "runs"
+    first, second = runs / "Pendulum-v1_dan", runs / "Pendulum-v1_mdc-san_pop_dn"
+    with open(tmp_path / "grid.out", "wb") as out, open(tmp_path / "grid.err", "wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "mdcsan.cli", "experiment", str(grid), "--runs-dir", str(runs)],
+                                stdout=out, stderr=err)
+        try:
+            deadline = time.monotonic() + 240
+            while not (second / "checkpoint.pt").exists():  # the first configuration is done, the second under way
+                assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "grid.err").read_text()
+                time.sleep(0.05)
+            os.kill(proc.pid, signal.SIGTERM)
+            assert proc.wait(timeout=120) == 128 + signal.SIGTERM
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert "ran 1, skipped 0, failed 0, interrupted 1, not run 0" in (tmp_path / "grid.out").read_text()
+    configurations = expand_grid(load_grid(grid))
+    assert run_state(first, configurations[0].train).action == "skip"
+    assert "stopped by SIGTERM" in (second / "log.txt").read_text(), "the grid passed its signal on"
+    assert eval_steps(second)[-1] < 200
+    done = snapshot(first)
+
+    assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 0
+    out = capsys.readouterr().out
+    assert "ran 1, skipped 1, failed 0" in out and "Pendulum-v1_dan: skipped, finished at step 200" in out
+    assert snapshot(first) == done, "the finished configuration was not run again"
+    assert eval_steps(second) == [100, 200]
+    assert "resumed at step" in (second / "log.txt").read_text()
+    both = [snapshot(first), snapshot(second)]
+
+    assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 0
+    out = summary(capsys.readouterr().out)
+    assert "ran 0, skipped 2, failed 0" in out and out.count("finished at step 200") == 2
+    assert [snapshot(first), snapshot(second)] == both
+    assert f"mdcsan report {first} {second} --out {tmp_path}/report" in out
+
+    # More steps resume the finished runs; other settings in the same runs folder are refused.
+    longer = scale(configurations, total_steps=600)
+    assert [run_state(j.run_dir, j.configuration.train).detail for j in plan(longer, runs)] == \
+        ["resume from step 200 of 600"] * 2
+    assert main(["experiment", str(grid), "--runs-dir", str(runs), "--total-steps", "600", "--dry-run"]) == 0
+    assert f"mdcsan train --resume {first} --env Pendulum-v1 --actor dan --seeds 0 --total-steps 600 " \
+           in capsys.readouterr().out
+    assert main(["experiment", str(grid), "--runs-dir", str(runs), "--total-steps", "50"]) == 1
+    out = summary(capsys.readouterr().out)
+    assert "failed 2" in out and out.count("holds a run with other settings: eval_every (run: 100, wanted: 50)") == 2
+    assert [snapshot(first), snapshot(second)] == both
+
+
+def test_failing_configuration_is_reported_and_the_others_run(tmp_path, capsys):
+    grid = write_grid(tmp_path, ["NoSuchTask-v0", "Pendulum-v1"], ["dan"], total=100)
+    runs = tmp_path / "runs"
+    assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 1
+    captured = capsys.readouterr()
+    out = summary(captured.out)
+    assert "ran 1, skipped 0, failed 1, interrupted 0, not run 0" in out
+    failed = next(line for line in out.splitlines() if "NoSuchTask-v0_dan" in line)
+    assert failed.split()[0] == "failed" and "exit status 2: mdcsan train: error:" in failed
+    assert "NoSuchTask" in failed
+    assert "mdcsan train: error:" in captured.err, "the training's own output is passed through"
+    assert eval_steps(runs / "Pendulum-v1_dan") == [100]
+
+
+def test_configuration_locked_by_another_process_is_not_run(tmp_path, capsys):
+    grid = write_grid(tmp_path, ["Pendulum-v1"], ["dan"], total=100)
+    runs = tmp_path / "runs"
+    (runs / ".locks").mkdir(parents=True)
+    with open(runs / ".locks" / "Pendulum-v1_dan.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 1
+    assert "busy: another process is training" in capsys.readouterr().out
+    assert not (runs / "Pendulum-v1_dan").exists()
