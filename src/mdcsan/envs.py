@@ -28,8 +28,14 @@ class TaskSpec:
 
     def to_env_action(self, a: np.ndarray) -> np.ndarray:
         """Map actions in [-1, 1] (shape [..., act_dim]) onto the task's bounds."""
-        a = np.clip(a, -1.0, 1.0)
-        return (self.act_low + (a + 1.0) * 0.5 * (self.act_high - self.act_low)).astype(np.float32)
+        return to_bounds(a, self.act_low, self.act_high)
+
+
+def to_bounds(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map actions in [-1, 1] ``[..., act_dim]`` affinely onto ``[low, high]``, as float32. Computed
+    in float64, so bounds of [-1, 1] give back the actor's float32 action exactly."""
+    a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+    return (low + (a + 1.0) * 0.5 * (high - low)).astype(np.float32)
 
 
 def _latest_version(name: str, namespace: str | None) -> str | None:
@@ -65,19 +71,25 @@ def make_env(env_id: str, render_mode: str | None = None) -> gym.Env:
             raise UserError(
                 f"{env_id} is a retired version that cannot run here ({err}); use the maintained {latest} instead"
             ) from None
-        raise UserError(f"cannot make task {env_id!r}: {err}") from None
+        raise UserError(f"cannot make task {env_id!r}: {err}; give a registered Gymnasium id such as Hopper-v5, or "
+                        "MODULE:ID to import the module that registers your task") from None
     check_spaces(env, env_id)
     return env
 
 
 def check_spaces(env: gym.Env, env_id: str) -> None:
+    """Raise :class:`UserError` unless the task has a 1-D Box observation and a bounded 1-D Box
+    action."""
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation")
+        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation: choose such a "
+                        "task, or flatten its observations with a wrapper")
     if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
-        raise UserError(f"{env_id} has action space {act}; mdcsan needs a 1-D Box (continuous) action")
+        raise UserError(f"{env_id} has action space {act}; mdcsan needs a 1-D Box (continuous) action: choose a "
+                        "continuous-control task such as Hopper-v5")
     if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
-        raise UserError(f"{env_id} has an unbounded action space {act}; mdcsan needs finite action bounds")
+        raise UserError(f"{env_id} has an unbounded action space {act}; mdcsan needs finite action bounds: wrap the "
+                        "task to clip its actions to a finite range")
 
 
 def task_spec(env: gym.Env, env_id: str) -> TaskSpec:
@@ -98,31 +110,44 @@ def make_envs(env_id: str, n: int) -> tuple[list[gym.Env], TaskSpec]:
     return envs, task_spec(envs[0], env_id)
 
 
-def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
-    e = env
+#: Wrappers that hold no state of their own that resuming needs (``TimeLimit``'s step count is
+#: saved): the ones ``gym.make`` adds.
+_PLAIN_WRAPPERS = (gym.wrappers.TimeLimit, gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
+
+
+def _wrappers(env: gym.Env) -> list[gym.Wrapper]:
+    chain, e = [], env
     while isinstance(e, gym.Wrapper):
-        if isinstance(e, gym.wrappers.TimeLimit):
-            return e
+        chain.append(e)
         e = e.env
-    return None
+    return chain
+
+
+def _time_limit(env: gym.Env) -> gym.wrappers.TimeLimit | None:
+    return next((w for w in _wrappers(env) if isinstance(w, gym.wrappers.TimeLimit)), None)
 
 
 def get_env_state(env: gym.Env) -> dict | None:
     """The task's full state (simulator state, elapsed steps, random generator), or ``None`` when
-    this kind of task cannot be saved. MuJoCo tasks save their integration state (positions,
-    velocities, actuator state, warm start); other tasks save a copy of their ``state``."""
+    this kind of task cannot be saved. Gymnasium's MuJoCo tasks save their integration state
+    (positions, velocities, actuator state, warm start); its classic-control tasks a copy of their
+    ``state``. Any other task, or one behind a wrapper other than those ``gym.make`` adds, may hold
+    state that cannot be known, and gives ``None``."""
     base = env.unwrapped
+    module = type(base).__module__
+    if not all(type(w) in _PLAIN_WRAPPERS for w in _wrappers(env)):
+        return None
     state: dict = {"np_random": copy.deepcopy(base.np_random.bit_generator.state)}
     limit = _time_limit(env)
     state["elapsed_steps"] = limit._elapsed_steps if limit is not None else None
-    if hasattr(base, "model") and hasattr(base, "data"):
+    if module.startswith("gymnasium.envs.mujoco.") and hasattr(base, "model") and hasattr(base, "data"):
         import mujoco
 
         kind = mujoco.mjtState.mjSTATE_INTEGRATION
         buf = np.empty(mujoco.mj_stateSize(base.model, kind), dtype=np.float64)
         mujoco.mj_getState(base.model, base.data, buf, kind)
         state["mujoco"] = buf.tolist()
-    elif hasattr(base, "state") and not callable(base.state):
+    elif module.startswith("gymnasium.envs.classic_control.") and hasattr(base, "state") and not callable(base.state):
         state["state"] = np.asarray(base.state, dtype=np.float64).tolist()
         if hasattr(base, "last_u"):
             state["last_u"] = None if base.last_u is None else float(np.asarray(base.last_u).reshape(-1)[0])

@@ -140,7 +140,56 @@ class ReplayStore:
         return {"obs": self.obs[rows, chosen], "next_obs": self.obs[rows, nxt], "act": self.act[rows, chosen],
                 "rew": self.rew[rows, chosen], "term": self.term[rows, chosen]}
 
+    # ----- persistence -----------------------------------------------------------------------
+    #: The per-slot tensors, in the order chunks store them.
+    SLOT_FIELDS = ("obs", "act", "rew", "term", "starts")
+
+    def slots_since(self, written_before: Tensor) -> dict[str, Tensor]:
+        """The slots changed since the store had ``written_before [E]`` slots written, for
+        incremental saving (on the CPU).
+
+        Writes go round each ring in order, so what changed is, per seed, the run of slots from the
+        head at that time (whose action, reward and termination ``add`` has since filled) to the
+        current head, at most the whole ring. Returns ``start`` and ``count`` ``[E]`` (the run of
+        seed k is slots ``start[k], start[k] + 1, ...`` modulo the capacity), ``written`` ``[E]``
+        (the counts now) and each of :attr:`SLOT_FIELDS` with the runs of all seeds concatenated
+        (seed 0's first), e.g. ``obs [sum(count), obs_dim]``. Apply it with :meth:`put_slots`.
+        """
+        before = written_before.to(self.device)
+        new = self.written - before
+        count = torch.where(new > 0, torch.clamp(new + (before > 0).long(), max=self.capacity), 0)
+        start = (self.head - count + 1) % self.capacity
+        rows, cols = self._runs(start, count)
+        chunk = {name: getattr(self, name)[rows, cols].cpu() for name in self.SLOT_FIELDS}
+        return {"start": start.cpu(), "count": count.cpu(), "written": self.written.cpu(), **chunk}
+
+    def put_slots(self, chunk: dict[str, Tensor]) -> None:
+        """Write back the slots of a :meth:`slots_since` result (head and counters untouched:
+        restore them with :meth:`load_cursor` after the last chunk)."""
+        count = chunk["count"].to(self.device)
+        start = chunk["start"].to(self.device)
+        rows, cols = self._runs(start, count)
+        for name in self.SLOT_FIELDS:
+            getattr(self, name)[rows, cols] = chunk[name].to(self.device)
+
+    def _runs(self, start: Tensor, count: Tensor) -> tuple[Tensor, Tensor]:
+        """Seed and slot indices of the runs ``start[k], ..., start[k] + count[k] - 1`` (modulo
+        the capacity), seed 0's first."""
+        rows = torch.repeat_interleave(self._rows, count)
+        first = torch.cumsum(count, 0) - count
+        offset = torch.arange(int(count.sum()), device=self.device) - torch.repeat_interleave(first, count)
+        return rows, (start[rows] + offset) % self.capacity
+
+    def cursor(self) -> dict[str, Tensor]:
+        """``head`` and ``written`` ``[E]`` (on the CPU): with the slots, the whole store."""
+        return {"head": self.head.cpu(), "written": self.written.cpu()}
+
+    def load_cursor(self, cursor: dict[str, Tensor]) -> None:
+        self.head.copy_(cursor["head"])
+        self.written.copy_(cursor["written"])
+
     def state_dict(self) -> dict[str, Tensor]:
+        """Every tensor of the store, in full (see :meth:`slots_since` for incremental saving)."""
         return {k: getattr(self, k).cpu() for k in ("obs", "act", "rew", "term", "starts", "head", "written")}
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:

@@ -6,7 +6,9 @@ Layout of a run folder::
     evaluations.csv      seed,step,return_mean,return_std,length_mean,wall_s
     firing_rates.csv     seed,step,layer,rate   (spiking actors, measured on evaluation episodes)
     progress.csv         training losses, mean Q, steps per second, output firing rate
-    checkpoint.pt        everything needed to resume exactly
+    checkpoint.pt        everything needed to resume exactly, but the replay contents
+    replay/chunk_N.pt    the replay contents, saved incrementally: chunk N holds the slots written
+                         between checkpoints N-1 and N (see :class:`ReplayChunks`)
     policies/seed_K.pt   one deployable policy per seed (actor, normalisation, action bounds)
     log.txt              what happened, in words
 """
@@ -14,9 +16,12 @@ Layout of a run folder::
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import json
 import os
 import platform
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,7 +30,9 @@ import numpy as np
 import torch
 
 from .actors import Actor, make_actor
+from .envs import to_bounds
 from .errors import UserError
+from .replay import ReplayStore
 
 EVAL_FIELDS = ("seed", "step", "return_mean", "return_std", "length_mean", "wall_s")
 RATE_FIELDS = ("seed", "step", "layer", "rate")
@@ -54,7 +61,11 @@ def fsync_dir(path: Path) -> None:
 
 def atomic_write(path: Path, write) -> None:
     """Write a file so that a crash leaves either the old or the new complete file: ``write(f)``
-    into a temporary file beside it, flush, fsync, rename over the target, fsync the folder."""
+    into a temporary file beside it, flush, fsync, rename over the target, fsync the folder.
+
+    An :class:`OSError` (a full disk: ``errno.ENOSPC``) leaves the old file in place, removes the
+    temporary one and is raised with ``filename`` set to ``path`` when the failing call gave none.
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -63,14 +74,27 @@ def atomic_write(path: Path, write) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        fsync_dir(path.parent)
+    except OSError as err:
+        if err.filename is None:
+            err.filename = str(path)
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
-    fsync_dir(path.parent)
+
+
+def torch_bytes(obj: Any) -> bytes:
+    """``obj`` serialised by ``torch.save``, in memory (so a failing disk raises a plain
+    :class:`OSError` from ``write``, not torch's own error from inside its zip writer)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
 
 
 def atomic_torch_save(obj: Any, path: Path) -> None:
-    atomic_write(path, lambda f: torch.save(obj, f))
+    data = torch_bytes(obj)
+    atomic_write(path, lambda f: f.write(data))
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -78,33 +102,34 @@ def write_json(path: Path, data: dict) -> None:
 
 
 class CsvLog:
-    """An append-only CSV file with a fixed header; every write is flushed."""
+    """An append-only CSV file with a fixed header and ``\n`` line ends; every write is flushed."""
 
     def __init__(self, path: Path, fields: Sequence[str]) -> None:
         self.path, self.fields = Path(path), tuple(fields)
         if not self.path.exists() or self.path.stat().st_size == 0:
             with open(self.path, "w", newline="") as f:
-                csv.writer(f).writerow(self.fields)
+                csv.writer(f, lineterminator="\n").writerow(self.fields)
 
     def write(self, rows: Iterable[dict[str, Any]]) -> None:
         with open(self.path, "a", newline="") as f:
-            w = csv.DictWriter(f, self.fields)
+            w = csv.DictWriter(f, self.fields, lineterminator="\n")
             for row in rows:
                 w.writerow(row)
             f.flush()
 
     def truncate_after(self, step: int) -> None:
-        """Drop rows written after ``step`` (work a crash lost; it is redone on resume)."""
+        """Drop rows written after ``step`` (work a crash lost; it is redone on resume), and a last
+        row that a crash or a full disk cut short (no line end)."""
         if not self.path.exists():
             return
-        with open(self.path, newline="") as f:
-            rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+        text = self.path.read_text()
+        if not text.endswith("\n"):
+            text = text[:text.rfind("\n") + 1]
+        rows = [r for r in csv.DictReader(io.StringIO(text, newline="")) if int(r["step"]) <= step]
         atomic_write(self.path, lambda f: f.write(_csv_text(self.fields, rows).encode()))
 
 
 def _csv_text(fields: Sequence[str], rows: list[dict]) -> str:
-    import io
-
     buf = io.StringIO()
     w = csv.DictWriter(buf, fields, lineterminator="\n")
     w.writeheader()
@@ -115,6 +140,93 @@ def _csv_text(fields: Sequence[str], rows: list[dict]) -> str:
 def read_csv(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+CHUNK_FORMAT = "mdcsan-replay-chunk-1"
+_CHUNK_NAME = re.compile(r"chunk_\d{6,}\.pt(\.tmp)?")
+
+
+class ReplayChunks:
+    """A replay store saved incrementally into a folder (``RUN_DIR/replay``), one append-only
+    chunk file per checkpoint, so that a checkpoint writes only what is new, not the whole buffer.
+
+    Chunk N holds the slots the store changed since chunk N-1 (:meth:`ReplayStore.slots_since`).
+    A checkpoint records the valid chunks (name, size, SHA-256) with :meth:`state`; replaying
+    them in order into an empty store rebuilds the ring exactly, wrap-around included. A chunk
+    whose slots later chunks have all overwritten (the ring went round) is dropped from the record
+    and its file deleted once the checkpoint that no longer needs it is complete. Files that no
+    checkpoint records (a crash between a chunk and its checkpoint) are ignored and removed by
+    :meth:`remove_strays`.
+
+    Use: ``saved = chunks.write(store)`` before the checkpoint, store ``saved`` in it, then
+    ``chunks.commit(saved)`` once the checkpoint is complete.
+    """
+
+    def __init__(self, folder: Path, n_seeds: int) -> None:
+        self.folder = Path(folder)
+        self.records: list[dict[str, Any]] = []
+        self.next_id = 0
+        self.saved_written = torch.zeros(n_seeds, dtype=torch.long)
+
+    def write(self, store: ReplayStore) -> dict[str, Any]:
+        """Write, atomically, the chunk of the slots changed since the last commit (none when
+        nothing changed). Returns what the next checkpoint must hold: ``chunks`` (the records of
+        the chunks still needed, oldest first, each ``name``, ``bytes``, ``sha256``, ``written``
+        and ``count`` per seed), ``next_id`` and the store's ``head`` and ``written``."""
+        chunk = store.slots_since(self.saved_written)
+        records, next_id = list(self.records), self.next_id
+        if int(chunk["count"].sum()) > 0:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            name = f"chunk_{next_id:06d}.pt"
+            data = torch_bytes({"format": CHUNK_FORMAT, **chunk})
+            atomic_write(self.folder / name, lambda f: f.write(data))
+            records.append({"name": name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest(),
+                            "written": chunk["written"].tolist(), "count": chunk["count"].tolist()})
+            next_id += 1
+        # a chunk is wholly overwritten once every seed with slots in it has written a full ring since
+        now = chunk["written"].tolist()
+        records = [r for r in records if not all(c == 0 or now[k] - w >= store.capacity
+                                                 for k, (w, c) in enumerate(zip(r["written"], r["count"])))]
+        return {"chunks": records, "next_id": next_id, **store.cursor()}
+
+    def commit(self, saved: dict[str, Any]) -> None:
+        """Make ``saved`` (from :meth:`write`) current once the checkpoint holding it is complete,
+        and delete the files of the chunks it no longer needs."""
+        keep = {r["name"] for r in saved["chunks"]}
+        for r in self.records:
+            if r["name"] not in keep:
+                (self.folder / r["name"]).unlink(missing_ok=True)
+        self.records, self.next_id = list(saved["chunks"]), int(saved["next_id"])
+        self.saved_written = saved["written"].clone()
+
+    def restore(self, state: dict[str, Any], store: ReplayStore) -> None:
+        """Rebuild ``store`` (empty) from what a checkpoint holds (a :meth:`write` result).
+
+        Raises:
+            UserError: a chunk is missing, cut short, altered or from another run.
+        """
+        for r in state["chunks"]:
+            path = self.folder / r["name"]
+            if not path.is_file():
+                raise UserError(f"{path} is missing: the checkpoint needs it to rebuild the replay buffer, so the "
+                                "run cannot be resumed exactly; start it again with --force")
+            data = path.read_bytes()
+            if len(data) != r["bytes"] or hashlib.sha256(data).hexdigest() != r["sha256"]:
+                raise UserError(f"{path} is not the chunk the checkpoint recorded (cut short, altered or from another "
+                                "run); the run cannot be resumed exactly: start it again with --force")
+            store.put_slots(torch.load(io.BytesIO(data), map_location="cpu", weights_only=True))
+        store.load_cursor(state)
+        self.records, self.next_id = list(state["chunks"]), int(state["next_id"])
+        self.saved_written = state["written"].clone()
+
+    def remove_strays(self) -> None:
+        """Delete chunk files (and temporary files) that the current records do not hold."""
+        if not self.folder.is_dir():
+            return
+        keep = {r["name"] for r in self.records}
+        for path in self.folder.iterdir():
+            if _CHUNK_NAME.fullmatch(path.name) and path.name not in keep:
+                path.unlink()
 
 
 def policy_path(run_dir: Path, seed: int) -> Path:
@@ -166,8 +278,7 @@ class Policy:
                              f"got {list(obs.shape)}")
         with torch.no_grad():
             a = self.actor(torch.from_numpy(self.normalize(batch)).unsqueeze(0))[0].numpy()
-        a = self.act_low + (np.clip(a / self.actor.act_limit, -1, 1) + 1.0) * 0.5 * (self.act_high - self.act_low)
-        a = a.astype(np.float32)
+        a = to_bounds(a.astype(np.float64) / self.actor.act_limit, self.act_low, self.act_high)
         return a[0] if single else a
 
 
