@@ -84,3 +84,12 @@ def test_masked_norm_update_only_touches_masked_seeds():
     norm.update(torch.tensor([[3.0], [100.0]]), torch.tensor([True, False]))
     assert norm.count[:, 0].tolist() == [2, 1]
     assert norm.mean[:, 0].tolist() == [2.0, 5.0]
+
+
+def test_ant_scale_memory_fits_five_gigabytes():
+    """10 seeds x 1M transitions of Ant-v5 (105-dim observations, 8-dim actions) in at most 5 GB:
+    measured on a small store, bytes scale linearly with capacity and seeds."""
+    small = ReplayStore(2, 105, 8, capacity=1000)
+    per_slot_and_seed = small.nbytes() / (2 * 1000)
+    assert per_slot_and_seed == 105 * 4 + 8 * 4 + 4 + 4 + 1  # one observation per slot, not two
+    assert 10 * 1_000_000 * per_slot_and_seed <= 5e9

@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "mdcsan.analysis.energy",
     "mdcsan.experiment",
     "mdcsan.prelearn",
+    "mdcsan.bench",
 )
 
 

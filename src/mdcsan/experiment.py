@@ -437,6 +437,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="folder of the run folders (default: runs)")
     p.add_argument("--dry-run", action="store_true",
                    help="print what each configuration needs and its `mdcsan train` command; run nothing")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: one configuration after another on this machine (default); ray: every configuration "
+                   "as a task of a Ray cluster, concurrently (pip install 'mdcsan[ray]'; the runs folder must be on "
+                   "storage every node sees)")
+    p.add_argument("--address", metavar="ADDRESS",
+                   help="with --backend ray: the Ray cluster to connect to (default: RAY_ADDRESS, else a new local "
+                   "Ray instance)")
+    p.add_argument("--cpus-per-task", type=int, default=1, metavar="N",
+                   help="with --backend ray: CPUs each configuration asks for (default 1); cuda ones also get a GPU")
     p.set_defaults(func=run)
 
 
@@ -452,7 +461,12 @@ def run(args: argparse.Namespace) -> int:
             if state.action in RUNNABLE:
                 print("    " + shlex.join(["mdcsan", "train", *job.train_args(state.action)]))
         return 0
-    result = run_grid(jobs)
+    if args.backend == "ray":
+        from .ray_backend import run_grid_ray
+
+        result = run_grid_ray(jobs, args.address, args.cpus_per_task)
+    else:
+        result = run_grid(jobs)
     print(result.summary())
     return result.exit_status
 

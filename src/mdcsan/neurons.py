@@ -8,6 +8,7 @@ tensor share one shape (``[..., N]``); DN parameters broadcast against it.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -192,11 +193,22 @@ def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) ->
     return torch.stack(out, dim=1)
 
 
-#: :func:`run_layer` compiled by TorchInductor: the T-step chain of a dozen elementwise operations
-#: per step, forward and backward, fused into a few loops. Tested equal to :func:`run_layer`.
-#: Compiles on first use (seconds with a warm cache, a minute or more cold); batch sizes are
-#: dynamic, so acting, evaluation and updates share one compiled graph per neuron type.
-run_layer_fused = torch.compile(run_layer, dynamic=True)
+@functools.cache
+def _compiled_run_layer():
+    # static shapes: with dynamic ones Inductor's loops run slower than eager here; each batch
+    # size (acting, evaluation, update) compiles once
+    return torch.compile(run_layer, dynamic=False)
+
+
+def run_layer_fused(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
+    """:func:`run_layer` compiled by TorchInductor: the T-step chain of a dozen elementwise
+    operations per step, forward and backward, fused into a few loops. Tested equal to
+    :func:`run_layer`. Compiles on first use (seconds with a warm cache, a minute or more cold);
+    one graph per layer shape, batch size and grad mode. A constant input is expanded over T first:
+    its gradient is then summed outside the compiled graph, which measured faster."""
+    if constant:
+        syn = syn.unsqueeze(1).expand(syn.shape[0], timesteps, *syn.shape[1:])
+    return _compiled_run_layer()(neuron, syn, timesteps, False)
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

@@ -117,6 +117,10 @@ class ReplayStore:
         self.head = (h + 1) % self.capacity
         self._put_obs(self._rows, next_obs)
 
+    def nbytes(self) -> int:
+        """Bytes held by the store's tensors."""
+        return sum(t.numel() * t.element_size() for t in (self.obs, self.act, self.rew, self.term, self.starts))
+
     def size(self) -> Tensor:
         """Transitions stored per seed, ``[E]``."""
         return self.starts.sum(dim=1)

@@ -539,7 +539,8 @@ def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:
         raise UserError(f"{path} was written by another version of mdcsan ({state['format']}; this one reads "
                         f"{CHECKPOINT_FORMAT}); resume it with that version, or {again}")
     ours = dataclasses.asdict(cfg)
-    theirs = state.get("config", {})
+    # settings added since the checkpoint was written count at their defaults
+    theirs = {**dataclasses.asdict(TrainConfig()), **state.get("config", {})}
     differ = [k for k in ours if k not in RESUMABLE_CHANGES and theirs.get(k) != ours[k]]
     if differ:
         raise UserError(f"{path} belongs to a run with other settings than {Path(run_dir) / 'config.json'} "

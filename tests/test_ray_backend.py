@@ -1,0 +1,197 @@
+"""mdcsan experiment --backend ray: without Ray, a one-line way to install it; with Ray, a real
+tiny grid on a local Ray instance, a task's worker and another's training process killed midway,
+resumed from their checkpoints to the very results the local backend gives, never more
+configurations training at once than the instance has CPUs."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from mdcsan.cli import main
+from mdcsan.errors import UserError
+from mdcsan.experiment import LocalBackend, expand_grid, load_grid, plan, run_grid
+from mdcsan.ray_backend import TRAIN_CHILD, marker_problem, require_ray, run_grid_ray
+
+GRID = """
+tasks = ["Pendulum-v1"]
+actors = ["dan", "mdc-san", "pop-dan"]
+[train]
+seeds = [0, 1]
+total_steps = 300
+eval_every = 100
+eval_episodes = 1
+start_steps = 50
+batch_size = 32
+buffer_size = 1000
+log_every = 50
+checkpoint_every = 50
+progress = false
+"""
+
+
+@pytest.fixture(autouse=True)
+def one_thread(monkeypatch):
+    """Training subprocesses use one thread: on a shared 2-core machine two threads spin-wait."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    """A local Ray instance of 2 CPUs, its workers on one thread; the test is skipped without Ray."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'mdcsan[ray]')")
+    old = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    ray.init(num_cpus=2, include_dashboard=False)
+    yield ray
+    ray.shutdown()
+    if old is None:
+        del os.environ["OMP_NUM_THREADS"]
+    else:
+        os.environ["OMP_NUM_THREADS"] = old
+
+
+def rows(path, drop):
+    """A CSV log's rows, without the columns ``drop`` (timings)."""
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def training_processes():
+    """``(pid, parent pid, argv)`` of each process a Ray task trains in (not of their children
+    between fork and exec, which show their parent's command line)."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().decode().split("\0")
+            with open(f"/proc/{pid}/status") as f:
+                parent = next(int(line.split()[1]) for line in f if line.startswith("PPid:"))
+        except (OSError, StopIteration):  # the process ended meanwhile
+            continue
+        if TRAIN_CHILD in argv:
+            found.append((int(pid), parent, argv))
+    pids = {pid for pid, _, _ in found}
+    return [(pid, parent, argv) for pid, parent, argv in found if parent not in pids]
+
+
+def training_process(run_dir):
+    """The PID of the process training into ``run_dir``, and of its parent (None while none is)."""
+    return next(((pid, parent) for pid, parent, argv in training_processes() if str(run_dir) in argv), None)
+
+
+def count_training_processes(done, counts):
+    """Append to ``counts`` how many processes train, every 20 ms until ``done`` is set."""
+    while not done.wait(0.02):
+        counts.append(len(training_processes()))
+
+
+def kill_after_first_checkpoint(run_dir, worker, killed, errors):
+    """SIGKILL the process training ``run_dir`` (``worker``: its Ray worker instead) once its first
+    checkpoint is written, recording ``run_dir: pid`` in ``killed``; any failure into ``errors``."""
+    try:
+        deadline = time.monotonic() + 90
+        while not (run_dir / "checkpoint.pt").exists() or (found := training_process(run_dir)) is None:
+            assert time.monotonic() < deadline, f"no checkpoint in {run_dir} in 90 s"
+            time.sleep(0.01)
+        pid = found[1] if worker else found[0]
+        os.kill(pid, signal.SIGKILL)
+        killed[run_dir] = pid
+    except (AssertionError, OSError) as err:
+        errors.append(err)
+
+
+def test_without_ray_the_backend_says_how_to_install_it(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    with pytest.raises(UserError, match=r"needs Ray, which is not installed: pip install 'mdcsan\[ray\]'"):
+        require_ray()
+    (tmp_path / "grid.toml").write_text(GRID)
+    assert main(["experiment", str(tmp_path / "grid.toml"), "--runs-dir", str(tmp_path / "runs"),
+                 "--backend", "ray"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'mdcsan[ray]'" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_node_that_cannot_see_the_runs_folder_says_so(tmp_path):
+    marker = tmp_path / "runs" / ".ray" / "grid-x"
+    assert "cannot see" in marker_problem(marker) and "shared filesystem" in marker_problem(marker)
+    marker.parent.mkdir(parents=True)
+    marker.touch()
+    assert marker_problem(marker) is None
+
+
+@pytest.mark.slow
+def test_killed_tasks_resume_to_the_local_backends_results(ray_instance, tmp_path):
+    (tmp_path / "grid.toml").write_text(GRID)
+    configurations = expand_grid(load_grid(tmp_path / "grid.toml"))
+    local = run_grid(plan(configurations, tmp_path / "local"), LocalBackend(), echo=lambda line: None)
+    assert local.exit_status == 0
+
+    runs = tmp_path / "ray"
+    jobs = plan(configurations, runs)
+    killed: dict = {}
+    errors: list = []
+    # killed: the Ray worker of dan, the training process of mdc-san; pop-dan, pending until a CPU frees, is not
+    killers = [threading.Thread(target=kill_after_first_checkpoint, args=(job.run_dir, worker, killed, errors))
+               for job, worker in zip(jobs[:2], (True, False), strict=True)]
+    for killer in killers:
+        killer.start()
+    done, counts = threading.Event(), []
+    counter = threading.Thread(target=count_training_processes, args=(done, counts))
+    counter.start()
+    lines: list[str] = []
+    try:
+        result = run_grid_ray(jobs, echo=lambda line: (lines.append(line), print(line)))
+    finally:
+        done.set()
+        counter.join()
+    for killer in killers:
+        killer.join()
+    assert not errors, errors
+    assert len(killed) == 2
+    print(result.summary())
+    assert result.exit_status == 0 and [o.status for _, o in result.outcomes] == ["ran"] * 3
+    for job in jobs:
+        assert training_process(job.run_dir) is None, "no orphan training process is left"
+        name = job.name
+        assert any(f"{name}: running on " in line and "start a new run" in line for line in lines)
+        if job.run_dir in killed:
+            assert any(f"{name}: the training process was killed (exit status -9); pending a retry" in line
+                       for line in lines) == (name == "Pendulum-v1_mdc-san_pop_dn")
+            assert any(f"{name}: running again (attempt 2)" in line and "resume from step" in line for line in lines)
+            assert any(f"{name}: ran, resumed at step" in line and line.endswith("failed 0)") for line in lines)
+            assert "resumed at step" in (job.run_dir / "log.txt").read_text(), "retried from the checkpoint"
+        there = tmp_path / "local" / name
+        assert rows(job.run_dir / "evaluations.csv", {"wall_s"}) == rows(there / "evaluations.csv", {"wall_s"})
+        assert rows(job.run_dir / "progress.csv", {"steps_per_s"}) == rows(there / "progress.csv", {"steps_per_s"})
+        assert rows(job.run_dir / "firing_rates.csv", ()) == rows(there / "firing_rates.csv", ())
+        assert len(rows(job.run_dir / "evaluations.csv", ())) == 6
+    assert lines[1] == "ray: 3 tasks submitted  (pending 3, running 0, done 0, failed 0)"
+    assert lines[-1].endswith("(pending 0, running 0, done 3, failed 0)")
+    assert max(counts) == 2, "2 CPUs train 2 configurations at a time, never more"
+    assert not list((runs / ".ray").iterdir()), "the storage marker is removed"
+
+    # Another driver, through the command line, connects to the instance: everything is done.
+    address = ray_instance.get_runtime_context().gcs_address
+    again = subprocess.run([sys.executable, "-m", "mdcsan.cli", "experiment", str(tmp_path / "grid.toml"),
+                            "--runs-dir", str(runs), "--backend", "ray", "--address", address],
+                           capture_output=True, text=True, timeout=120, check=False)
+    assert again.returncode == 0, again.stderr
+    assert "ran 0, skipped 3, failed 0, interrupted 0, not run 0" in again.stdout
+    assert again.stdout.count("skipped, finished at step 300") == 3
+
+
+def test_a_configuration_no_node_can_run_fails_without_waiting(ray_instance, tmp_path):
+    (tmp_path / "grid.toml").write_text(GRID.replace("[train]", "[train]\ndevice = \"cuda\""))
+    jobs = plan(expand_grid(load_grid(tmp_path / "grid.toml"))[:1], tmp_path / "runs")
+    result = run_grid_ray(jobs, echo=lambda line: None)
+    assert [(o.status, o.detail) for _, o in result.outcomes] == \
+        [("failed", "no node of the Ray cluster has a GPU and 1 CPU: use device cpu, or a cluster with GPUs")]
+    with pytest.raises(UserError, match="at least 1"):
+        run_grid_ray(jobs, cpus_per_task=0)
