@@ -251,7 +251,7 @@ def plot(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     ax_e.bar(list(x), energy_nj, color=["tab:green", "tab:gray", "tab:gray"])
     ax_e.plot([0] * len(rows), [r["energy_pj"] / 1e3 for r in rows], "k.", label="one seed (bar: mean)")
     ax_e.set(xticks=list(x), xticklabels=names, ylabel="energy per action (nJ), 45 nm estimate")
-    ax_e.legend()
+    ax_e.legend(loc="upper left")
     fig.suptitle(f"Operations and energy per action (T = {rows[0]['timesteps']}; "
                  f"{E_AC_PJ} pJ/AC, {E_MAC_PJ} pJ/MAC)")
     fig.savefig(path, dpi=120)
