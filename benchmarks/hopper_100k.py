@@ -93,7 +93,7 @@ def plot(root: Path) -> None:
         ax.plot(x, m, label=f"{name} ({n} seeds)")
         ax.fill_between(x, m - s / 2, m + s / 2, alpha=0.2)
     ax.set(xlabel="environment steps", ylabel="evaluation return (10 episodes)",
-           title="Hopper-v5, TD3: mdcsan (dan, mdc-san) vs Stable-Baselines3 TD3; band: half a std")
+           title="Hopper-v5 TD3: mdcsan vs Stable-Baselines3 (band: half a std)")
     ax.legend()
     fig.savefig(root / "hopper_100k.png", dpi=120)
     with open(root / "summary.md", "w") as f:

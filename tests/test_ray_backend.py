@@ -95,9 +95,9 @@ def kill_after_first_checkpoint(run_dir, worker, killed, errors):
     """SIGKILL the process training ``run_dir`` (``worker``: its Ray worker instead) once its first
     checkpoint is written, recording ``run_dir: pid`` in ``killed``; any failure into ``errors``."""
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 300  # generous: a loaded 2-core machine is slow to start tasks
         while not (run_dir / "checkpoint.pt").exists() or (found := training_process(run_dir)) is None:
-            assert time.monotonic() < deadline, f"no checkpoint in {run_dir} in 90 s"
+            assert time.monotonic() < deadline, f"no checkpoint in {run_dir} in 300 s"
             time.sleep(0.01)
         pid = found[1] if worker else found[0]
         os.kill(pid, signal.SIGKILL)
@@ -181,7 +181,7 @@ def test_killed_tasks_resume_to_the_local_backends_results(ray_instance, tmp_pat
     address = ray_instance.get_runtime_context().gcs_address
     again = subprocess.run([sys.executable, "-m", "mdcsan.cli", "experiment", str(tmp_path / "grid.toml"),
                             "--runs-dir", str(runs), "--backend", "ray", "--address", address],
-                           capture_output=True, text=True, timeout=120, check=False)
+                           capture_output=True, text=True, timeout=300, check=False)
     assert again.returncode == 0, again.stderr
     assert "ran 0, skipped 3, failed 0, interrupted 0, not run 0" in again.stdout
     assert again.stdout.count("skipped, finished at step 300") == 3
