@@ -298,6 +298,17 @@ def run_state(run_dir: Path, cfg: TrainConfig) -> RunState:
 
 
 # ----- running --------------------------------------------------------------------------------
+def settle(job: Job) -> tuple[RunState, Outcome | None]:
+    """The run folder's state (read under the job's lock), and the outcome when there is nothing to
+    train: a finished run is skipped, one with conflicting settings fails."""
+    state = run_state(job.run_dir, job.configuration.train)
+    if state.action == "skip":
+        return state, Outcome("skipped", state.detail)
+    if state.action == "conflict":
+        return state, Outcome("failed", state.detail)
+    return state, None
+
+
 class LocalBackend:
     """Runs each job as a ``python -m mdcsan.cli train`` subprocess on this machine, its output
     passed through. A lock on ``RUNS_DIR/.locks/NAME.lock``, held by the subprocess for its whole
@@ -312,11 +323,9 @@ class LocalBackend:
         if lock is None:
             return Outcome("failed", f"busy: another process is training {job.run_dir}")
         try:
-            state = run_state(job.run_dir, job.configuration.train)
-            if state.action == "skip":
-                return Outcome("skipped", state.detail)
-            if state.action == "conflict":
-                return Outcome("failed", state.detail)
+            state, settled = settle(job)
+            if settled is not None:
+                return settled
             start = time.monotonic()
             self._proc = subprocess.Popen([sys.executable, "-m", "mdcsan.cli", "train", *job.train_args(state.action)],
                                           stderr=subprocess.PIPE, pass_fds=() if lock < 0 else (lock,))

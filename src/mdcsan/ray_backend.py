@@ -49,7 +49,7 @@ from typing import Any, Literal
 import torch
 
 from .errors import UserError
-from .experiment import GridResult, Job, Outcome, _claim, _last_line, _relay, run_state
+from .experiment import GridResult, Job, Outcome, _claim, _last_line, _relay, settle
 
 #: How to get Ray.
 INSTALL = "pip install 'mdcsan[ray]'"
@@ -182,11 +182,9 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
     if lock is None:
         return Outcome("failed", f"busy: another process is training {job.run_dir}")
     try:
-        state = run_state(job.run_dir, job.configuration.train)
-        if state.action == "skip":
-            return Outcome("skipped", state.detail)
-        if state.action == "conflict":
-            return Outcome("failed", state.detail)
+        state, settled = settle(job)
+        if settled is not None:
+            return settled
         where = f"on {socket.gethostname()} (pid {os.getpid()}): {state.detail} in {job.run_dir}"
         control.report.remote(index, "running", where)
         start = time.monotonic()
