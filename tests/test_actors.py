@@ -66,6 +66,21 @@ def test_layer_major_forward_equals_algorithm_1(coding, neuron):
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("neuron", ["dn", "lif", "dn-learnable"])
+def test_compiled_forward_equals_plain(neuron):
+    """Acting and evaluation in long runs call the whole forward pass compiled by TorchInductor
+    (neuron chains fused): actions and firing rates equal the plain forward pass (float64)."""
+    actor = make_actor("mdc-san", OBS, ACT, seeds=(0, 1), neuron=neuron, hidden_sizes=(16, 16)).double()
+    obs = torch.randn(2, 6, OBS, dtype=torch.float64)
+    compiled = torch.compile(actor.forward_with_stats, dynamic=False)
+    with torch.no_grad():
+        (a, rates), (b, rates_c) = actor.forward_with_stats(obs), compiled(obs)
+    torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
+    assert rates.keys() == rates_c.keys() and rates["hidden1"].sum() > 0
+    for k in rates:
+        assert torch.equal(rates[k], rates_c[k]), k
+
+
 def test_pop_coding_computes_layer_one_once():
     actor = make_actor("mdc-san", OBS, ACT)
     calls = []

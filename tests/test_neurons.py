@@ -113,25 +113,30 @@ def test_dn_step_tensor_theta_matches_tuple():
     torch.testing.assert_close(a, b)
 
 
-@pytest.mark.parametrize("kind,constant", [("dn", True), ("lif", False), ("dn-learnable", False)])
-def test_fused_layer_equals_plain_loop(kind, constant):
-    """The compiled neuron chain (the training fast path) gives the plain loop's spikes and gradients."""
-    from mdcsan.neurons import DN, LIF, run_layer, run_layer_fused
+@pytest.mark.parametrize("kind", ["dn", "lif", "dn-learnable"])
+@pytest.mark.parametrize("constant", [True, False])
+def test_hand_derived_backward_equals_autograd(kind, constant):
+    """The training path's neuron chain (forward without autograd, hand-derived backward) gives
+    the plain per-step autograd loop's spikes exactly and its gradients (input and learnable theta)
+    to 1e-10 in float64, with spikes, resets and pseudo-gradient windows all exercised."""
+    from mdcsan.neurons import DN, LIF, run_layer, run_layer_fast
 
     torch.manual_seed(0)
-    neuron = {"dn": lambda: DN(), "lif": lambda: LIF(),
-              "dn-learnable": lambda: LearnableDN(16, seed_generators([0, 1], "actor"))}[kind]().double()
+    make = {"dn": lambda: DN(), "lif": lambda: LIF(),
+            "dn-learnable": lambda: LearnableDN(16, seed_generators([0, 1], "actor"))}
     shape = (2, 8, 16) if constant else (2, 5, 8, 16)
     syn = (torch.randn(*shape, dtype=torch.float64) * 0.6 + 0.3).requires_grad_(True)
     outs = []
-    for fn in (run_layer, run_layer_fused):
+    for fn in (run_layer, run_layer_fast):
+        neuron = make[kind]().double()
         spikes = fn(neuron, syn, 5, constant)
         weights = torch.linspace(-1, 1, spikes.numel(), dtype=torch.float64).view_as(spikes)
         params = [syn, *neuron.parameters()]
         grads = torch.autograd.grad((spikes * weights).sum(), params)
         outs.append((spikes.detach(), grads))
     (s1, g1), (s2, g2) = outs
-    assert s1.sum() > 0 and torch.equal(s1, s2)
+    assert 0 < s1.mean() < 1 and torch.equal(s1, s2)
+    assert len(g1) == (2 if kind == "dn-learnable" else 1)
     for a, b in zip(g1, g2):
         assert a.abs().sum() > 0
-        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)

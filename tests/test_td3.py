@@ -2,6 +2,8 @@
 
 import copy
 
+import pytest
+
 import torch
 
 from mdcsan.actors import make_actor
@@ -108,3 +110,36 @@ def test_unknown_precision():
     b = build()
     with pytest.raises(ValueError, match="fp32, bf16-mixed"):
         TD3(b.actor, b.critic, b.norm, TD3Config(precision="fp16"))
+
+
+@pytest.mark.parametrize("name", ["mdc-san", "dan"])
+def test_compiled_update_equals_plain(name):
+    """The compiled update (both losses, forward and backward, through TorchInductor) moves every
+    parameter, target and optimiser state exactly as the plain update does (float64, 1e-10)."""
+    seeds = (0, 1)
+    options = {"hidden_sizes": (16,), "timesteps": 3, "pop_size": 3, "out_pop_size": 4} if name == "mdc-san" else {}
+    runs = []
+    for compiled in (False, True):
+        actor = make_actor(name, 5, 2, seeds=seeds, **options).double()
+        critic = TwinCritic(5, 2, seeds, hidden_sizes=(16, 16)).double()
+        norm = RunningNorm(2, 5)
+        norm.update(torch.randn(2, 5, generator=torch.Generator().manual_seed(5)))
+        td3 = TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))
+        if compiled:
+            td3.compile()
+        torch.manual_seed(0)
+        metrics = [td3.update({k: v.double() for k, v in batch(2, seed=s).items()}) for s in range(3)]
+        runs.append((metrics, td3))
+    (m_plain, plain), (m_comp, comp) = runs
+    for a, b in zip(m_plain, m_comp):
+        assert a.keys() == b.keys() == {"critic_loss", "q_mean", "actor_loss"}
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-10, atol=1e-12)
+    start = make_actor(name, 5, 2, seeds=seeds, **options).double()
+    assert any(not torch.equal(p, q) for p, q in zip(plain.actor.parameters(), start.parameters()))
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for p, q in zip(getattr(plain, net).parameters(), getattr(comp, net).parameters()):
+            torch.testing.assert_close(q, p, rtol=1e-10, atol=1e-12)
+    for opt in ("actor_opt", "critic_opt"):
+        for sa, sb in zip(getattr(plain, opt).state.values(), getattr(comp, opt).state.values()):
+            torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], rtol=1e-10, atol=1e-14)

@@ -112,13 +112,30 @@ def test_help_and_bad_input_from_the_shell(tmp_path):
 @pytest.mark.slow
 def test_dan_learns_pendulum(tmp_path):
     """The learning check of the TD3 issue: dan on Pendulum-v1 reaches a mean evaluation return of at
-    least -300 within 20k steps, for each of 2 seeds."""
+    least -300 within 20k steps, for each of 2 seeds, with the compiled update (``--fused``, the
+    default for long runs)."""
     run_dir = tmp_path / "pendulum"
     assert main(["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "20000",
-                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--run-dir", str(run_dir),
+                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--fused", "--run-dir", str(run_dir),
                  "--no-progress"]) == 0
     best = {}
     for r in rows(run_dir / "evaluations.csv"):
         best[r["seed"]] = max(best.get(r["seed"], -np.inf), float(r["return_mean"]))
     assert set(best) == {"0", "1"}
     assert all(v >= -300 for v in best.values()), best
+
+
+def test_training_flushes_subnormal_floats(tmp_path):
+    """Training runs with subnormal floats flushed to zero (they made Adam's step 10x slower on
+    parameters whose gradient is zero)."""
+    import torch
+
+    from mdcsan.train import TrainConfig, prepare_run
+
+    trainer = prepare_run(TrainConfig(env="Pendulum-v1", actor="dan", total_steps=10, eval_every=10,
+                                      start_steps=5, batch_size=4, progress=False), tmp_path / "r")
+    try:
+        tiny = torch.tensor([1e-39], dtype=torch.float32)
+        assert float(tiny * 1.0) == 0.0
+    finally:
+        trainer.close()

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from .coding import GroupDecoder, PopEncoder, check_coding, poisson_probability, spike_trains
 from .ensemble import EnsembleLinear, EnsembleMLP, seed_generators
-from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, run_layer, run_layer_fused
+from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, run_layer_fast
 
 
 class Actor(nn.Module, abc.ABC):
@@ -153,7 +153,6 @@ class SpikingActor(Actor):
             for n in sizes[1:]
         )
         self.layer_names = [f"hidden{i + 1}" for i in range(len(hidden_sizes))] + ["output"]
-        self._run_layer = run_layer
 
     def stimulation(self, obs: Tensor) -> Tensor:
         """Encoder output ``[E, B, K]``: population activity, or firing probabilities for ``poi``."""
@@ -164,15 +163,6 @@ class SpikingActor(Actor):
         if self.coding == "pop":
             return a.unsqueeze(1).expand(a.shape[0], self.timesteps, *a.shape[1:])
         return spike_trains(a, self.coding, self.timesteps, self.det_threshold, generator)
-
-    def set_fused(self, fused: bool) -> "SpikingActor":
-        """Run the neuron timesteps through :func:`~mdcsan.neurons.run_layer_fused` (compiled)
-        instead of the plain loop. Same results; an execution choice, not part of the model."""
-        if fused:
-            # one graph per layer shape, grad mode, autocast state and batch-size class
-            torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        self._run_layer = run_layer_fused if fused else run_layer
-        return self
 
     def forward_with_stats(self, obs, generator: torch.Generator | None = None):
         self.check_obs(obs)
@@ -190,7 +180,7 @@ class SpikingActor(Actor):
             syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
             constant = False
         for i, neuron in enumerate(self.neurons):
-            spikes = self._run_layer(neuron, syn, t, constant)
+            spikes = run_layer_fast(neuron, syn, t, constant)
             stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
                 syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .actors import ACTORS, SpikingActor
+from .actors import ACTORS
 from .errors import UserError
 from .td3 import PRECISIONS
 from .train import TrainConfig, prepare_run
@@ -73,15 +73,16 @@ def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
     for _ in range(warmup + max(warmup // 3, 20)):
         one_step(None)
     warm_s = time.perf_counter() - compile_start
-    with FlopCounterMode(display=False) as flops:
-        td3.update(trainer.replay.sample(cfg.batch_size))
-    update_flops = flops.get_total_flops()
-
     times = {"act": 0.0, "env": 0.0, "update": 0.0}
     start = time.perf_counter()
     for _ in range(steps):
         one_step(times)
     train_s = time.perf_counter() - start
+    # counted after the timed steps: compiled code runs slower for the rest of the process once a
+    # FlopCounterMode has been active (measured 2x for mdc-san)
+    with FlopCounterMode(display=False) as flops:
+        td3.update(trainer.replay.sample(cfg.batch_size))
+    update_flops = flops.get_total_flops()
 
     t0 = time.perf_counter()
     trainer.evaluate()
@@ -90,7 +91,7 @@ def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
     per_seed = steps / train_s
     return {
         "env": cfg.env, "actor": cfg.actor, "seeds": e, "steps": steps, "device": cfg.device,
-        "fused": cfg.fused if isinstance(trainer.actor, SpikingActor) else None,
+        "fused": cfg.use_fused(),
         "precision": cfg.precision, "batch_size": cfg.batch_size, "threads": torch.get_num_threads(),
         "torch": torch.__version__, "steps_per_s_per_seed": round(per_seed, 2),
         "seed_steps_per_s": round(per_seed * e, 2),
@@ -133,7 +134,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=int, default=300, help="random steps before the measured ones (default 300)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--precision", default="fp32", choices=PRECISIONS)
-    p.add_argument("--no-fused", dest="fused", action="store_false", help="plain neuron loop, not compiled")
+    p.add_argument("--no-fused", dest="fused", action="store_false", help="the plain update and neuron loop, not compiled")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--eval-episodes", type=int, default=2, help="episodes of the timed evaluation (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

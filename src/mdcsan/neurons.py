@@ -8,7 +8,6 @@ tensor share one shape (``[..., N]``); DN parameters broadcast against it.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -193,22 +192,119 @@ def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) ->
     return torch.stack(out, dim=1)
 
 
-@functools.cache
-def _compiled_run_layer():
-    # static shapes: with dynamic ones Inductor's loops run slower than eager here; each batch
-    # size (acting, evaluation, update) compiles once
-    return torch.compile(run_layer, dynamic=False)
+def _zeros_like_step(syn: Tensor, constant: bool) -> Tensor:
+    return torch.zeros_like(syn if constant else syn[:, 0])
 
 
-def run_layer_fused(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
-    """:func:`run_layer` compiled by TorchInductor: the T-step chain of a dozen elementwise
-    operations per step, forward and backward, fused into a few loops. Tested equal to
-    :func:`run_layer`. Compiles on first use (seconds with a warm cache, a minute or more cold);
-    one graph per layer shape, batch size and grad mode. A constant input is expanded over T first:
-    its gradient is then summed outside the compiled graph, which measured faster."""
-    if constant:
-        syn = syn.unsqueeze(1).expand(syn.shape[0], timesteps, *syn.shape[1:])
-    return _compiled_run_layer()(neuron, syn, timesteps, False)
+def _input_grad(grads: list[Tensor], constant: bool) -> Tensor:
+    """The adjoints of the step inputs (collected from the last step to the first) as the
+    gradient of the synaptic input: summed over steps when it was constant, else ``[E, T, B, n]``."""
+    return torch.stack(grads).sum(0) if constant else torch.stack(grads[::-1], dim=1)
+
+
+class _DNChain(torch.autograd.Function):
+    """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd,
+    keeping only V and U of every step. Backward: the reverse-time adjoint recursion of Algorithm 1
+    lines 7-14 with the pseudo-gradient ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand,
+    so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step)."""
+
+    @staticmethod
+    def forward(ctx, syn, theta_t, neuron, timesteps, constant):
+        theta = neuron.thetas() if theta_t is None else theta_t
+        state = neuron.initial_state(_zeros_like_step(syn, constant))
+        out, vs, us = [], [], []
+        for t in range(timesteps):
+            o, state = dn_step(syn if constant else syn[:, t], state, theta, neuron.current_decay,
+                               neuron.threshold, neuron.window)
+            out.append(o)
+            vs.append(state.v)
+            us.append(state.u)
+        ctx.save_for_backward(torch.stack(vs, dim=1), torch.stack(us, dim=1), theta_t)
+        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
+        return torch.stack(out, dim=1)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        v_all, u_all, theta_t = ctx.saved_tensors
+        neuron, constant = ctx.neuron, ctx.constant
+        tv, tu, tr, ts = neuron.thetas() if theta_t is None else theta_t
+        th, win, d = neuron.threshold, neuron.window, neuron.current_decay
+        gvr_next = gur_next = gc_next = 0.0  # adjoints of step t+1's vr, ur and c
+        grads, dtheta = [], [0.0, 0.0, 0.0, 0.0]
+        for t in reversed(range(ctx.timesteps)):
+            v, u = v_all[:, t], u_all[:, t]
+            o = (v > th).to(v.dtype)
+            z = ((v - th).abs() < win).to(v.dtype)
+            # O_t, V_t, U_t feed step t+1's reset: vr' = V (1 - O) + O theta_r, ur' = U + O theta_s
+            go = grad_out[:, t] + gvr_next * (tr - v) + gur_next * ts
+            gv = go * z + gvr_next * (1.0 - o)
+            gu = gur_next
+            if t > 0:
+                v_prev, u_prev = v_all[:, t - 1], u_all[:, t - 1]
+                o_prev = (v_prev > th).to(v.dtype)
+                vr = v_prev * (1.0 - o_prev) + o_prev * tr
+                ur = u_prev + o_prev * ts
+            else:
+                o_prev = vr = ur = torch.zeros_like(v)
+            # V = vr + (vr^2 - vr - ur + C), U = ur + (theta_v vr - theta_u ur)   (Eqs. 7-8)
+            gvr = gv * (2.0 * vr) + gu * tv
+            gur = gu * (1.0 - tu) - gv
+            gc = gv + d * gc_next  # C_t = d_c C_{t-1} + x_t
+            grads.append(gc)
+            if theta_t is not None:
+                for i, g in enumerate((gu * vr, -gu * ur, gvr * o_prev, gur * o_prev)):
+                    dtheta[i] = dtheta[i] + g
+            gvr_next, gur_next, gc_next = gvr, gur, gc
+        grad_theta = None
+        if theta_t is not None and ctx.needs_input_grad[1]:
+            grad_theta = torch.stack([g.sum_to_size(theta_t.shape[1:]) for g in dtheta])
+        return _input_grad(grads, constant), grad_theta, None, None, None
+
+
+class _LIFChain(torch.autograd.Function):
+    """T steps of :func:`lif_step` from zero state, keeping only V; backward by the hand-derived
+    reverse-time recursion (see :class:`_DNChain`)."""
+
+    @staticmethod
+    def forward(ctx, syn, neuron, timesteps, constant):
+        state = neuron.initial_state(_zeros_like_step(syn, constant))
+        out, vs = [], []
+        for t in range(timesteps):
+            o, state = neuron.step(syn if constant else syn[:, t], state)
+            out.append(o)
+            vs.append(state.v)
+        ctx.save_for_backward(torch.stack(vs, dim=1))
+        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
+        return torch.stack(out, dim=1)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        (v_all,) = ctx.saved_tensors
+        n = ctx.neuron
+        th, win, dc, dv = n.threshold, n.window, n.current_decay, n.voltage_decay
+        gv_next = gc_next = 0.0
+        grads = []
+        for t in reversed(range(ctx.timesteps)):
+            v = v_all[:, t]
+            o = (v > th).to(v.dtype)
+            z = ((v - th).abs() < win).to(v.dtype)
+            # step t+1: V' = d_v V (1 - O) + C'
+            go = grad_out[:, t] - gv_next * dv * v
+            gv = go * z + gv_next * dv * (1.0 - o)
+            gc = gv + dc * gc_next
+            grads.append(gc)
+            gv_next, gc_next = gv, gc
+        return _input_grad(grads, ctx.constant), None, None, None
+
+
+def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
+    """:func:`run_layer` with a hand-derived backward pass that stores only the membrane state
+    (V, and U for DNs) of each step: the same spikes, the same gradients (tested), a fraction of
+    the memory traffic. The training path of the spiking actors."""
+    if neuron.kind == "lif":
+        return _LIFChain.apply(syn, neuron, timesteps, constant)
+    theta = neuron.thetas()
+    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

@@ -42,6 +42,7 @@ class TD3:
         self.actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self.updates = 0
+        self._critic_loss, self._actor_loss = self.critic_loss, self.actor_loss
         if config.precision not in PRECISIONS:
             raise ValueError(f"unknown precision {config.precision!r}; allowed: {', '.join(PRECISIONS)}")
 
@@ -49,6 +50,37 @@ class TD3:
         """The matmul precision context of the update (a no-op for fp32)."""
         device = next(self.critic.parameters()).device.type
         return torch.autocast(device, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
+
+    def compile(self) -> "TD3":
+        """Compile both losses, forward and backward, with TorchInductor (static shapes): the
+        target, the actor's neuron chains and the critic's layers fuse into a few loops per pass. Same results as the plain update (tested); the first update compiles
+        (seconds with a warm cache, minutes cold)."""
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+        self._critic_loss = torch.compile(self.critic_loss, dynamic=False)
+        self._actor_loss = torch.compile(self.actor_loss, dynamic=False)
+        return self
+
+    def critic_loss(self, obs: Tensor, next_obs: Tensor, act: Tensor, rew: Tensor, term: Tensor,
+                    noise: Tensor) -> tuple[Tensor, Tensor]:
+        """Per-seed critic losses ``[E]`` and Q1 ``[E, B]`` (detached) on normalised observations
+        ``[E, B, obs_dim]``, actions ``[E, B, act_dim]``, rewards and terminations ``[E, B]`` and the
+        target-smoothing noise ``[E, B, act_dim]`` (already clipped)."""
+        cfg = self.cfg
+        with torch.no_grad(), self.autocast():
+            # target policy smoothing: a' = clip(pi'(s') + clip(eps, -c, c), -1, 1)
+            next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+            tq1, tq2 = self.critic_target(next_obs, next_act)
+            # clipped double-Q target; termination ends bootstrapping, truncation does not
+            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2).to(obs.dtype)
+        with self.autocast():
+            q1, q2 = (q.to(obs.dtype) for q in self.critic(obs, act))
+        loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)
+        return loss, q1.detach()
+
+    def actor_loss(self, obs: Tensor) -> Tensor:
+        """Per-seed actor losses ``-mean Q1(s, pi(s))``, ``[E]``, on normalised observations ``[E, B, obs_dim]``."""
+        with self.autocast():
+            return -self.critic.q1(obs, self.actor(obs)).to(obs.dtype).mean(dim=1)
 
     def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """One gradient step on a batch per seed (raw observations ``[E, B, obs_dim]``).
@@ -58,29 +90,18 @@ class TD3:
         """
         cfg = self.cfg
         obs, next_obs = self.norm.normalize(batch["obs"]), self.norm.normalize(batch["next_obs"])
-        act, rew, term = batch["act"], batch["rew"], batch["term"]
-
-        with torch.no_grad(), self.autocast():
-            # target policy smoothing: a' = clip(pi'(s') + clip(eps, -c, c), -1, 1)
-            noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-            next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
-            tq1, tq2 = self.critic_target(next_obs, next_act)
-            # clipped double-Q target; termination ends bootstrapping, truncation does not
-            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2).float()
-
-        with self.autocast():
-            q1, q2 = (q.float() for q in self.critic(obs, act))
-        critic_loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)  # [E]
+        act = batch["act"]
+        noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+        critic_loss, q1 = self._critic_loss(obs, next_obs, act, batch["rew"], batch["term"], noise)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
         self.critic_opt.step()
-        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.detach().mean(dim=1)}
+        metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.mean(dim=1)}
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
             self.critic.requires_grad_(False)
-            with self.autocast():
-                actor_loss = -self.critic.q1(obs, self.actor(obs)).float().mean(dim=1)  # [E]
+            actor_loss = self._actor_loss(obs)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.sum().backward()
             self.actor_opt.step()

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .actors import ACTORS, SpikingActor, make_actor, select_member
+from .actors import ACTORS, make_actor, select_member
 from .critics import TwinCritic
 from .envs import get_env_state, make_envs, reset_all, set_env_state
 from .errors import UserError
@@ -87,7 +87,8 @@ class TrainConfig:
     fused: bool | None = None
 
     def use_fused(self) -> bool:
-        """Whether spiking actors run their neuron timesteps compiled (``fused``; None: auto)."""
+        """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
+        auto)."""
         return self.total_steps >= AUTO_FUSE_STEPS if self.fused is None else self.fused
 
     def validate(self) -> None:
@@ -163,6 +164,10 @@ class Trainer:
         self.device = torch.device(cfg.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise UserError("--device cuda was asked for but PyTorch sees no CUDA device; use --device cpu")
+        # CPU arithmetic flushes subnormal floats to zero: Adam's moments of parameters whose
+        # gradient is zero (dead ReLUs) decay through the subnormal range, where each operation costs
+        # tens of times more; unflushed, a dan update grew 40% slower within 2k steps (measured)
+        torch.set_flush_denormal(True)
         e = len(cfg.seeds)
         self.envs, self.spec = make_envs(cfg.env, e)
         try:
@@ -170,14 +175,17 @@ class Trainer:
                                     **cfg.actor_options()).to(self.device)
         except ValueError as err:
             raise UserError(str(err)) from None
-        if isinstance(self.actor, SpikingActor):
-            self.actor.set_fused(cfg.use_fused())
         critic = TwinCritic(self.spec.obs_dim, self.spec.act_dim, cfg.seeds).to(self.device)
         self.norm = RunningNorm(e, self.spec.obs_dim, self.device)
         self.replay = ReplayStore(e, self.spec.obs_dim, self.spec.act_dim, cfg.buffer_size, self.device)
         td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
                             cfg.actor_lr or self.actor.default_lr, cfg.critic_lr, cfg.precision)
         self.td3 = TD3(self.actor, critic, self.norm, td3_cfg)
+        # acting and evaluation call the actor's whole forward pass, compiled like the update
+        self.policy = self.actor.forward_with_stats
+        if cfg.use_fused():
+            self.td3.compile()
+            self.policy = torch.compile(self.actor.forward_with_stats, dynamic=False)
         self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed)
         self.chunks = ReplayChunks(self.run_dir / "replay", e)
         self.step = 0
@@ -339,7 +347,7 @@ class Trainer:
             return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, {}
         with torch.no_grad():
             obs = self.norm.normalize(torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)).unsqueeze(1)
-            a, stats = self.actor.forward_with_stats(obs)
+            a, stats = self.policy(obs)
             a = a[:, 0] + cfg.expl_noise * torch.randn(e, self.spec.act_dim, device=self.device)
         return a.clamp(-1.0, 1.0), stats
 
@@ -382,7 +390,7 @@ class Trainer:
                               " in an evaluation episode")
             with torch.no_grad():
                 o = self.norm.normalize(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
-                a, stats = self.actor.forward_with_stats(o)
+                a, stats = self.policy(o)
             w = active.astype(np.float64)
             for layer, r in stats.items():
                 rate_sum[layer] = rate_sum.get(layer, 0.0) + (r.cpu().numpy() * w).sum(1)
@@ -471,6 +479,12 @@ class Trainer:
         ckpt_every = cfg.checkpoint_every or cfg.eval_every
         t0, s0 = time.perf_counter(), self.step
         t_log, s_log = t0, self.step
+        if cfg.use_fused():
+            note = ("--fused: the first update, acting and evaluation steps compile (minutes with a cold "
+                    "compilation cache, seconds after)")
+            self.log(note)
+            if cfg.progress:
+                print(note, file=sys.stderr)
         with tqdm(total=cfg.total_steps, initial=self.step, unit="step", disable=not cfg.progress,
                   dynamic_ncols=True, mininterval=1.0, file=sys.stderr) as bar:
             while self.step < cfg.total_steps:
@@ -659,8 +673,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--precision", help="fp32, or bf16-mixed: bf16 matrix products in the update, fp32 weights, "
                    "optimiser and neuron state (default fp32)")
     p.add_argument("--fused", action=argparse.BooleanOptionalAction,
-                   help=f"compile the spiking neurons' timesteps (same results, faster; default: on for runs of at "
-                   f"least {AUTO_FUSE_STEPS} steps)")
+                   help=f"compile the TD3 update and the spiking neurons' timesteps (same results up to float "
+                   f"rounding, faster, minutes of compilation on first use; default: on for runs of at least "
+                   f"{AUTO_FUSE_STEPS} steps)")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--run-dir", type=Path, help="run folder to create (default runs/ENV-ACTOR)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR",
