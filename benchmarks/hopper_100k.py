@@ -3,6 +3,8 @@ same hyperparameters, on Hopper-v5, 2 seeds, 100k steps, evaluation every 5k ste
 
     python benchmarks/hopper_100k.py ours dan      results/hopper_100k/dan
     python benchmarks/hopper_100k.py ours mdc-san  results/hopper_100k/mdc-san
+    python benchmarks/hopper_100k.py ours mdc-san  results/hopper_100k/mdc-san-bf16 bf16-mixed
+    python benchmarks/hopper_100k.py ours dan      results/hopper_100k/dan-bf16 bf16-mixed
     python benchmarks/hopper_100k.py sb3 SEED      results/hopper_100k/sb3-td3
     python benchmarks/hopper_100k.py plot          results/hopper_100k
 
@@ -24,16 +26,13 @@ import torch
 STEPS, EVAL_EVERY, EPISODES, START = 100_000, 5_000, 10, 10_000
 
 
-def ours(actor: str, out: Path) -> None:
+def ours(actor: str, out: Path, precision: str = "fp32") -> None:
     from mdcsan.train import TrainConfig, prepare_run
 
     cfg = TrainConfig(env="Hopper-v5", actor=actor, seeds=[0, 1], total_steps=STEPS, eval_every=EVAL_EVERY,
-                      eval_episodes=EPISODES, start_steps=START, progress=False)
+                      eval_episodes=EPISODES, start_steps=START, progress=False, precision=precision)
     resume = (out / "checkpoint.pt").exists()
-    trainer = prepare_run(cfg, out, resume=resume, force=not resume)
-    for net in (trainer.td3.actor, trainer.td3.actor_target):
-        if hasattr(net, "set_fused"):
-            net.set_fused(True)
+    trainer = prepare_run(cfg, out, resume=resume, force=not resume)  # compiled: STEPS >= AUTO_FUSE_STEPS
     try:
         trainer.train()
     finally:
@@ -78,35 +77,41 @@ def plot(root: Path) -> None:
     from matplotlib.figure import Figure
 
     curves = {}
-    for name in ("dan", "mdc-san", "sb3-td3"):
+    for name in ("dan", "dan-bf16", "mdc-san", "mdc-san-bf16", "sb3-td3"):
         files = sorted((root / name).glob("evaluations*.csv"))
         rows = [r for f in files for r in csv.DictReader(open(f))]
         if not rows:
             continue
         steps = sorted({int(r["step"]) for r in rows})
         by_step = [[float(r["return_mean"]) for r in rows if int(r["step"]) == s] for s in steps]
+        # per seed: the mean return over the evaluations after the random-action phase (a curve's
+        # area, far less noisy than one evaluation point)
+        areas = {seed: np.mean([float(r["return_mean"]) for r in rows if r["seed"] == seed and int(r["step"]) > START])
+                 for seed in sorted({r["seed"] for r in rows})}
         curves[name] = (np.array(steps), np.array([np.mean(v) for v in by_step]),
-                        np.array([np.std(v) for v in by_step]), len({r["seed"] for r in rows}))
+                        np.array([np.std(v) for v in by_step]), len(areas), areas)
     fig = Figure(figsize=(7, 4), layout="constrained")
     ax = fig.subplots()
-    for name, (x, m, s, n) in curves.items():
+    for name, (x, m, s, n, _) in curves.items():
         ax.plot(x, m, label=f"{name} ({n} seeds)")
         ax.fill_between(x, m - s / 2, m + s / 2, alpha=0.2)
     ax.set(xlabel="environment steps", ylabel="evaluation return (10 episodes)",
-           title="Hopper-v5 TD3: mdcsan vs Stable-Baselines3 (band: half a std)")
+           title="Hopper-v5 TD3: mdcsan (fp32, bf16-mixed) vs Stable-Baselines3 (band: half a std)")
     ax.legend()
     fig.savefig(root / "hopper_100k.png", dpi=120)
     with open(root / "summary.md", "w") as f:
-        f.write("| actor | seeds | final return (mean over seeds) | best seed-averaged return |\n|---|---|---|---|\n")
-        for name, (x, m, s, n) in curves.items():
-            f.write(f"| {name} | {n} | {m[-1]:.0f} at {x[-1]} | {m.max():.0f} at {x[m.argmax()]} |\n")
+        f.write("| actor | seeds | final return (mean over seeds) | best seed-averaged return "
+                f"| mean return after step {START}, per seed |\n|---|---|---|---|---|\n")
+        for name, (x, m, s, n, areas) in curves.items():
+            per_seed = ", ".join(f"{v:.0f}" for v in areas.values())
+            f.write(f"| {name} | {n} | {m[-1]:.0f} at {x[-1]} | {m.max():.0f} at {x[m.argmax()]} | {per_seed} |\n")
 
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
     what = sys.argv[1]
     if what == "ours":
-        ours(sys.argv[2], Path(sys.argv[3]))
+        ours(sys.argv[2], Path(sys.argv[3]), *sys.argv[4:5])
     elif what == "sb3":
         sb3(int(sys.argv[2]), Path(sys.argv[3]))
     else:
