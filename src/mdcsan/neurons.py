@@ -183,17 +183,14 @@ class LearnableDN(DN):
 def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
     """Spikes ``[E, T, B, n]`` of one layer of neurons over ``timesteps`` steps from zero state,
     given its synaptic input: ``[E, B, n]`` (the same at every step) when ``constant``, else
-    ``[E, T, B, n]``."""
+    ``[E, T, B, n]``. Autograd through every step: the plain reference that
+    :func:`run_layer_fast` is tested equal to."""
     state = neuron.initial_state(syn if constant else syn[:, 0])
     out = []
     for t in range(timesteps):
         o, state = neuron.step(syn if constant else syn[:, t], state)
         out.append(o)
     return torch.stack(out, dim=1)
-
-
-def _zeros_like_step(syn: Tensor, constant: bool) -> Tensor:
-    return torch.zeros_like(syn if constant else syn[:, 0])
 
 
 def _input_grad(grads: list[Tensor], constant: bool) -> Tensor:
@@ -211,7 +208,7 @@ class _DNChain(torch.autograd.Function):
     @staticmethod
     def forward(ctx, syn, theta_t, neuron, timesteps, constant):
         theta = neuron.thetas() if theta_t is None else theta_t
-        state = neuron.initial_state(_zeros_like_step(syn, constant))
+        state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs, us = [], [], []
         for t in range(timesteps):
             o, state = dn_step(syn if constant else syn[:, t], state, theta, neuron.current_decay,
@@ -267,7 +264,7 @@ class _LIFChain(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, syn, neuron, timesteps, constant):
-        state = neuron.initial_state(_zeros_like_step(syn, constant))
+        state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs = [], []
         for t in range(timesteps):
             o, state = neuron.step(syn if constant else syn[:, t], state)
