@@ -32,12 +32,6 @@ progress = false
 """
 
 
-@pytest.fixture(autouse=True)
-def one_thread(monkeypatch):
-    """Training subprocesses use one thread: on a shared 2-core machine two threads spin-wait."""
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")
-
-
 def write_grid(tmp_path, tasks, actors, total):
     path = tmp_path / "grid.toml"
     path.write_text(f"tasks = {tasks!r}\nactors = {actors!r}\n" + TINY_TRAIN.format(total=total))

@@ -75,14 +75,6 @@ gym.register("mdcsan-faults/InfReward-v0", entry_point=FaultyPendulum, max_episo
 gym.register("mdcsan-faults/Opaque-v0", entry_point=FaultyPendulum, max_episode_steps=200)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def train_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "mdcsan.cli", "train", *map(str, args)]
 
@@ -117,11 +109,8 @@ def one_line_error(err: str) -> str:
 def runs(tmp_path_factory) -> dict[str, Path]:
     """A finished run (100 steps, checkpoint at 100), and one with other seeds."""
     base = tmp_path_factory.mktemp("runs")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     for name, seeds in (("run", ["3", "7"]), ("other", ["4", "7"])):
         train(base / name, "--total-steps", "100", "--seeds", *seeds)
-    torch.set_num_threads(threads)
     return {"run": base / "run", "other": base / "other"}
 
 

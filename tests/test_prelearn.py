@@ -18,17 +18,8 @@ SPIKING_NEURONS = 256 + 256 + 1 * 10  # Pendulum: hidden 256, 256, output 10 per
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Train with one thread: on a shared 2-core machine two threads spin-wait."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
-def prelearned(tmp_path_factory, one_thread):
+def prelearned(tmp_path_factory):
     out = tmp_path_factory.mktemp("prelearn")
     assert main(["prelearn", *SHORT, "--seeds", "0", "1", "--out", str(out)]) == 0
     return out

@@ -35,12 +35,6 @@ progress = false
 """
 
 
-@pytest.fixture(autouse=True)
-def one_thread(monkeypatch):
-    """Training subprocesses use one thread: on a shared 2-core machine two threads spin-wait."""
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")
-
-
 @pytest.fixture(scope="module")
 def ray_instance():
     """A local Ray instance of 2 CPUs, its workers on one thread; the test is skipped without Ray."""

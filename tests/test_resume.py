@@ -29,14 +29,6 @@ HOPPER = ["--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "0", "1", "--to
           "--buffer-size", "120", "--checkpoint-every", "50", "--log-every", "25", "--no-progress"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def train_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "mdcsan.cli", "train", *map(str, args)]
 

@@ -338,13 +338,8 @@ class LocalBackend:
                 os.close(lock)
         seconds = time.monotonic() - start
         if code == 0:
-            total = job.configuration.train.total_steps
-            how = f"resumed at step {state.step}, trained to step {total}" if state.step is not None else \
-                f"trained {total} steps"
-            return Outcome("ran", how, seconds)
-        last = _last_line(tail)
-        why = f"exit status {code}" + (f": {last}" if last else "")
-        return Outcome("interrupted" if code < 0 or code >= 128 else "failed", why, seconds)
+            return trained(job, state, seconds)
+        return Outcome("interrupted" if code < 0 or code >= 128 else "failed", exit_reason(code, tail), seconds)
 
     def interrupt(self, signum: int) -> None:
         """Pass ``signum`` to the running training process, which then writes a checkpoint and stops."""
@@ -579,6 +574,20 @@ def _relay(source: IO[bytes], target: IO[str]) -> str:
 def _last_line(text: str) -> str:
     lines = [line.strip() for line in re.split(r"[\r\n]+", text) if line.strip()]
     return lines[-1] if lines else ""
+
+
+def trained(job: Job, state: RunState, seconds: float) -> Outcome:
+    """The outcome of a training process of ``job`` that exited with status 0, started from ``state``."""
+    total = job.configuration.train.total_steps
+    how = f"resumed at step {state.step}, trained to step {total}" if state.step is not None else \
+        f"trained {total} steps"
+    return Outcome("ran", how, seconds)
+
+
+def exit_reason(code: int, stderr_tail: str) -> str:
+    """Why a training process failed: its exit status and the last line it wrote to stderr."""
+    last = _last_line(stderr_tail)
+    return f"exit status {code}" + (f": {last}" if last else "")
 
 
 def _duration(seconds: float) -> str:

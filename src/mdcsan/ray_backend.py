@@ -49,7 +49,7 @@ from typing import Any, Literal
 import torch
 
 from .errors import UserError
-from .experiment import GridResult, Job, Outcome, _claim, _last_line, _relay, settle
+from .experiment import GridResult, Job, Outcome, _claim, _relay, exit_reason, settle, trained
 
 #: How to get Ray.
 INSTALL = "pip install 'mdcsan[ray]'"
@@ -211,12 +211,8 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
             os.close(lock)
     seconds = time.monotonic() - start
     if code == 0:
-        total = job.configuration.train.total_steps
-        how = f"resumed at step {state.step}, trained to step {total}" if state.step is not None else \
-            f"trained {total} steps"
-        return Outcome("ran", how, seconds)
-    last = _last_line(tail[0] if tail else "")
-    why = f"exit status {code}" + (f": {last}" if last else "")
+        return trained(job, state, seconds)
+    why = exit_reason(code, tail[0] if tail else "")
     if sent is not None:
         return Outcome("interrupted", why, seconds)
     if code < 0 or code >= 128:

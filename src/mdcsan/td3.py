@@ -53,8 +53,9 @@ class TD3:
 
     def compile(self) -> "TD3":
         """Compile both losses, forward and backward, with TorchInductor (static shapes): the
-        target, the actor's neuron chains and the critic's layers fuse into a few loops per pass. Same results as the plain update (tested); the first update compiles
-        (seconds with a warm cache, minutes cold)."""
+        target, the actor's neuron chains and the critic's layers fuse into a few loops per pass.
+        Same results as the plain update (tested); the first update compiles (seconds with a warm
+        cache, minutes cold)."""
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
         self._critic_loss = torch.compile(self.critic_loss, dynamic=False)
         self._actor_loss = torch.compile(self.actor_loss, dynamic=False)
