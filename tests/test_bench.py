@@ -21,3 +21,23 @@ def test_bench_text(capsys):
                  "--warmup", "100"]) == 0
     out = capsys.readouterr().out
     assert "seed-steps/s" in out and "GFLOP/s" in out and "peak RSS" in out
+
+
+def test_bench_processes_split_the_seeds(capsys):
+    """--processes runs disjoint blocks of seeds at once; the aggregate counts every timed seed-step
+    over the span of all timed windows, so it is at most the sum of the processes' own rates."""
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "3", "--processes", "2",
+                 "--steps", "20", "--warmup", "100", "--no-fused", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    parts = r["per_process"]
+    assert r["processes"] == 2 and r["seeds"] == 3 and r["threads"] == 1
+    assert [(p["first_seed"], p["seeds"]) for p in parts] == [(0, 2), (2, 1)]
+    span = r["timed_window"][1] - r["timed_window"][0]
+    assert abs(r["seed_steps_per_s"] - 3 * 20 / span) < 0.02
+    assert 0 < r["seed_steps_per_s"] <= sum(p["seed_steps_per_s"] for p in parts) + 0.02
+    assert r["peak_rss_mb"] == round(sum(p["peak_rss_mb"] for p in parts), 1)
+
+
+def test_bench_processes_need_a_seed_each(capsys):
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "2", "--processes", "3"]) != 0
+    assert "--processes must be between 1 and --seeds (2)" in capsys.readouterr().err

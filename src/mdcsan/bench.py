@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import os
 import resource
 import tempfile
+import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -25,21 +29,25 @@ from .train import TrainConfig, prepare_run
 
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: int = 10, steps: int = 3000,
               warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
-              eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100) -> dict[str, Any]:
-    """Measure ``steps`` training steps of ``seeds`` seeds after ``warmup`` random steps and
-    ``warmup // 3`` warm-up training steps. Returns a flat dict of figures (see ``mdcsan bench --help``)."""
+              eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100, first_seed: int = 0,
+              ready: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Measure ``steps`` training steps of seeds ``first_seed .. first_seed + seeds - 1`` after
+    ``warmup`` random steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
+    called between the warm-up and the timed steps. Returns a flat dict of figures (see
+    ``mdcsan bench --help``)."""
     if seeds < 1 or steps < 1 or warmup < batch_size:
         raise UserError(f"need --seeds >= 1, --steps >= 1 and --warmup >= the batch size ({batch_size})")
     if threads:
         torch.set_num_threads(threads)
-    cfg = TrainConfig(env=env, actor=actor, seeds=list(range(seeds)), total_steps=10 ** 9, eval_every=10 ** 9,
+    cfg = TrainConfig(env=env, actor=actor, seeds=list(range(first_seed, first_seed + seeds)),
+                      total_steps=10 ** 9, eval_every=10 ** 9,
                       eval_episodes=eval_episodes, start_steps=warmup, batch_size=batch_size,
                       buffer_size=warmup + steps + 1000, device=device, progress=False, fused=fused,
                       precision=precision)
     with tempfile.TemporaryDirectory(prefix="mdcsan-bench-") as tmp:
         trainer = prepare_run(cfg, tmp)
         try:
-            return _measure(trainer, steps, warmup)
+            return _measure(trainer, steps, warmup, ready)
         finally:
             trainer.close()
 
@@ -49,7 +57,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
+def _measure(trainer, steps: int, warmup: int, ready: Callable[[], None] | None) -> dict[str, Any]:
     cfg, dev, td3 = trainer.cfg, trainer.device, trainer.td3
 
     def one_step(times: dict[str, float] | None) -> None:
@@ -73,11 +81,14 @@ def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
     for _ in range(warmup + max(warmup // 3, 20)):
         one_step(None)
     warm_s = time.perf_counter() - compile_start
+    if ready is not None:
+        ready()
     times = {"act": 0.0, "env": 0.0, "update": 0.0}
     start = time.perf_counter()
     for _ in range(steps):
         one_step(times)
     train_s = time.perf_counter() - start
+    window = [start, time.perf_counter()]  # system-wide monotonic clock: comparable across processes
     # counted after the timed steps: compiled code runs slower for the rest of the process once a
     # FlopCounterMode has been active (measured 2x for mdc-san)
     with FlopCounterMode(display=False) as flops:
@@ -90,7 +101,8 @@ def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
     e = len(cfg.seeds)
     per_seed = steps / train_s
     return {
-        "env": cfg.env, "actor": cfg.actor, "seeds": e, "steps": steps, "device": cfg.device,
+        "env": cfg.env, "actor": cfg.actor, "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
+        "steps": steps, "device": cfg.device,
         "fused": cfg.use_fused(),
         "precision": cfg.precision, "batch_size": cfg.batch_size, "threads": torch.get_num_threads(),
         "torch": torch.__version__, "steps_per_s_per_seed": round(per_seed, 2),
@@ -103,15 +115,71 @@ def _measure(trainer, steps: int, warmup: int) -> dict[str, Any]:
         "warmup_s": round(warm_s, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "peak_cuda_mb": round(torch.cuda.max_memory_allocated() / 2 ** 20, 1) if dev.type == "cuda" else None,
+        "timed_window": window,
     }
+
+
+def _child(kwargs: dict[str, Any], barrier: threading.Barrier, results: multiprocessing.Queue) -> None:
+    try:
+        results.put(("ok", benchmark(**kwargs, ready=lambda: barrier.wait(timeout=3600))))
+    except BaseException as exc:  # report any failure to the parent, and release the others
+        barrier.abort()
+        results.put(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = None,
+                        **kwargs: Any) -> dict[str, Any]:
+    """Split ``seeds`` into ``processes`` near-equal blocks and benchmark each block in its own
+    process, all at once, their timed steps started together (how ``mdcsan experiment`` uses
+    several cores: one training process per configuration). Aggregate throughput = all timed
+    seed-steps over the span from the first process's start to the last one's end.
+
+    ``kwargs`` are :func:`benchmark`'s; ``threads`` defaults to the cores divided among the processes.
+    """
+    if processes < 1 or processes > seeds:
+        raise UserError(f"--processes must be between 1 and --seeds ({seeds}), got {processes}")
+    threads = threads or max(1, (os.cpu_count() or 1) // processes)
+    ctx = multiprocessing.get_context("spawn")
+    barrier, results = ctx.Barrier(processes), ctx.Queue()
+    sizes = [seeds // processes + (i < seeds % processes) for i in range(processes)]
+    starts = [sum(sizes[:i]) for i in range(processes)]
+    children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=n, first_seed=first, threads=threads),
+                                                 barrier, results))
+                for n, first in zip(sizes, starts)]
+    for c in children:
+        c.start()
+    outcomes = [results.get() for _ in children]
+    for c in children:
+        c.join()
+    errors = [msg for kind, msg in outcomes if kind == "error"]
+    if errors:
+        raise UserError(f"a benchmark process failed: {errors[0]}")
+    parts = sorted((r for _, r in outcomes), key=lambda r: r["first_seed"])
+    span = max(r["timed_window"][1] for r in parts) - min(r["timed_window"][0] for r in parts)
+    total = sum(r["seeds"] * r["steps"] for r in parts)
+    agg = dict(parts[0])
+    agg.update({
+        "seeds": seeds, "first_seed": 0, "processes": processes,
+        "seed_steps_per_s": round(total / span, 2), "steps_per_s_per_seed": round(total / span / seeds, 2),
+        "time_split_s": {k: round(sum(r["time_split_s"][k] for r in parts), 3) for k in parts[0]["time_split_s"]},
+        "update_ms": round(sum(r["update_ms"] for r in parts) / processes, 3),
+        "update_gflop": round(sum(r["update_gflop"] for r in parts), 4),
+        "achieved_gflop_per_s": round(sum(r["achieved_gflop_per_s"] for r in parts), 1),
+        "warmup_s": max(r["warmup_s"] for r in parts),
+        "peak_rss_mb": round(sum(r["peak_rss_mb"] for r in parts), 1),
+        "timed_window": [min(r["timed_window"][0] for r in parts), max(r["timed_window"][1] for r in parts)],
+        "per_process": parts,
+    })
+    return agg
 
 
 def format_result(r: dict[str, Any]) -> str:
     split = r["time_split_s"]
     total = sum(split.values())
     parts = ", ".join(f"{k} {v:.2f} s ({100 * v / total:.0f}%)" for k, v in split.items())
+    procs = f" in each of {r['processes']} processes" if r["processes"] > 1 else ""
     return (f"{r['env']} {r['actor']} x{r['seeds']} seeds ({r['device']}, {r['precision']}, "
-            f"fused={r['fused']}, {r['threads']} threads)\n"
+            f"fused={r['fused']}, {r['threads']} threads{procs})\n"
             f"  per seed   {r['steps_per_s_per_seed']:.1f} steps/s\n"
             f"  aggregate  {r['seed_steps_per_s']:.1f} seed-steps/s\n"
             f"  time       {parts}\n"
@@ -135,14 +203,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--precision", default="fp32", choices=PRECISIONS)
     p.add_argument("--no-fused", dest="fused", action="store_false", help="the plain update and neuron loop, not compiled")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads per process (default: torch's choice; with --processes, the cores divided among them)")
+    p.add_argument("--processes", type=int, default=1,
+                   help="split the seeds among this many training processes run at once, as `mdcsan experiment` "
+                   "runs configurations side by side; reports their aggregate (default 1)")
     p.add_argument("--eval-episodes", type=int, default=2, help="episodes of the timed evaluation (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    result = benchmark(args.env, args.actor, args.seeds, args.steps, args.warmup, args.device, args.fused,
-                       args.precision, args.eval_episodes, args.threads)
+    kwargs = dict(env=args.env, actor=args.actor, steps=args.steps, warmup=args.warmup, device=args.device,
+                  fused=args.fused, precision=args.precision, eval_episodes=args.eval_episodes)
+    if args.processes == 1:
+        result = benchmark(seeds=args.seeds, threads=args.threads, **kwargs)
+    else:
+        result = benchmark_processes(args.processes, args.seeds, args.threads, **kwargs)
     print(json.dumps(result) if args.json else format_result(result))
     return 0

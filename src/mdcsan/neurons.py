@@ -206,7 +206,7 @@ class _DNChain(torch.autograd.Function):
     so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step)."""
 
     @staticmethod
-    def forward(ctx, syn, theta_t, neuron, timesteps, constant):
+    def forward(ctx, syn, theta_t, neuron, timesteps, constant, out_dtype):
         theta = neuron.thetas() if theta_t is None else theta_t
         state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs, us = [], [], []
@@ -216,9 +216,11 @@ class _DNChain(torch.autograd.Function):
             out.append(o)
             vs.append(state.v)
             us.append(state.u)
-        ctx.save_for_backward(torch.stack(vs, dim=1), torch.stack(us, dim=1), theta_t)
+        # U enters the backward pass only through the gradients of a learnable theta
+        u_all = torch.stack(us, dim=1) if theta_t is not None else None
+        ctx.save_for_backward(torch.stack(vs, dim=1), u_all, theta_t)
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1)
+        return torch.stack(out, dim=1).to(out_dtype)
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -226,10 +228,11 @@ class _DNChain(torch.autograd.Function):
         neuron, constant = ctx.neuron, ctx.constant
         tv, tu, tr, ts = neuron.thetas() if theta_t is None else theta_t
         th, win, d = neuron.threshold, neuron.window, neuron.current_decay
+        grad_out = grad_out.to(v_all.dtype)
         gvr_next = gur_next = gc_next = 0.0  # adjoints of step t+1's vr, ur and c
         grads, dtheta = [], [0.0, 0.0, 0.0, 0.0]
         for t in reversed(range(ctx.timesteps)):
-            v, u = v_all[:, t], u_all[:, t]
+            v = v_all[:, t]
             o = (v > th).to(v.dtype)
             z = ((v - th).abs() < win).to(v.dtype)
             # O_t, V_t, U_t feed step t+1's reset: vr' = V (1 - O) + O theta_r, ur' = U + O theta_s
@@ -237,25 +240,25 @@ class _DNChain(torch.autograd.Function):
             gv = go * z + gvr_next * (1.0 - o)
             gu = gur_next
             if t > 0:
-                v_prev, u_prev = v_all[:, t - 1], u_all[:, t - 1]
+                v_prev = v_all[:, t - 1]
                 o_prev = (v_prev > th).to(v.dtype)
                 vr = v_prev * (1.0 - o_prev) + o_prev * tr
-                ur = u_prev + o_prev * ts
             else:
-                o_prev = vr = ur = torch.zeros_like(v)
+                o_prev = vr = torch.zeros_like(v)
             # V = vr + (vr^2 - vr - ur + C), U = ur + (theta_v vr - theta_u ur)   (Eqs. 7-8)
             gvr = gv * (2.0 * vr) + gu * tv
             gur = gu * (1.0 - tu) - gv
             gc = gv + d * gc_next  # C_t = d_c C_{t-1} + x_t
             grads.append(gc)
             if theta_t is not None:
+                ur = u_all[:, t - 1] + o_prev * ts if t > 0 else torch.zeros_like(v)
                 for i, g in enumerate((gu * vr, -gu * ur, gvr * o_prev, gur * o_prev)):
                     dtheta[i] = dtheta[i] + g
             gvr_next, gur_next, gc_next = gvr, gur, gc
         grad_theta = None
         if theta_t is not None and ctx.needs_input_grad[1]:
             grad_theta = torch.stack([g.sum_to_size(theta_t.shape[1:]) for g in dtheta])
-        return _input_grad(grads, constant), grad_theta, None, None, None
+        return _input_grad(grads, constant), grad_theta, None, None, None, None
 
 
 class _LIFChain(torch.autograd.Function):
@@ -263,7 +266,7 @@ class _LIFChain(torch.autograd.Function):
     reverse-time recursion (see :class:`_DNChain`)."""
 
     @staticmethod
-    def forward(ctx, syn, neuron, timesteps, constant):
+    def forward(ctx, syn, neuron, timesteps, constant, out_dtype):
         state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs = [], []
         for t in range(timesteps):
@@ -272,11 +275,12 @@ class _LIFChain(torch.autograd.Function):
             vs.append(state.v)
         ctx.save_for_backward(torch.stack(vs, dim=1))
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1)
+        return torch.stack(out, dim=1).to(out_dtype)
 
     @staticmethod
     def backward(ctx, grad_out):
         (v_all,) = ctx.saved_tensors
+        grad_out = grad_out.to(v_all.dtype)
         n = ctx.neuron
         th, win, dc, dv = n.threshold, n.window, n.current_decay, n.voltage_decay
         gv_next = gc_next = 0.0
@@ -291,17 +295,23 @@ class _LIFChain(torch.autograd.Function):
             gc = gv + dc * gc_next
             grads.append(gc)
             gv_next, gc_next = gv, gc
-        return _input_grad(grads, ctx.constant), None, None, None
+        return _input_grad(grads, ctx.constant), None, None, None, None
 
 
-def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
-    """:func:`run_layer` with a hand-derived backward pass that stores only the membrane state
-    (V, and U for DNs) of each step: the same spikes, the same gradients (tested), a fraction of
-    the memory traffic. The training path of the spiking actors."""
+def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
+                   out_dtype: torch.dtype | None = None) -> Tensor:
+    """:func:`run_layer` with a hand-derived backward pass that stores only the membrane potential
+    V of each step (and U for learnable DNs): the same spikes, the same gradients (tested), a
+    fraction of the memory traffic. The training path of the spiking actors.
+
+    ``out_dtype`` (default: ``syn``'s) is the dtype of the returned spikes; spikes are 0 or 1, so a
+    narrower one (bfloat16, for the next layer's bf16 matrix product) holds them exactly and halves
+    the memory they take."""
+    out_dtype = syn.dtype if out_dtype is None else out_dtype
     if neuron.kind == "lif":
-        return _LIFChain.apply(syn, neuron, timesteps, constant)
+        return _LIFChain.apply(syn, neuron, timesteps, constant, out_dtype)
     theta = neuron.thetas()
-    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)
+    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant, out_dtype)
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The speed issue's targets on 2 CPU cores, side by side in one run: one seed uses both cores as two
+# torch threads; ten seeds run as two training processes of five seeds, one thread each (how
+# `mdcsan experiment` uses the cores: one process per configuration).
+# Usage: bash benchmarks/targets.sh [STEPS] > benchmarks/results/targets-DATE.jsonl
+# then: python benchmarks/table.py benchmarks/results/targets-DATE.jsonl
+set -euo pipefail
+steps=${1:-1000}
+b="mdcsan bench --env Hopper-v5 --steps $steps --warmup 300 --json"
+$b --actor mdc-san --seeds 1 --threads 2
+$b --actor mdc-san --seeds 1 --threads 2 --precision bf16-mixed
+$b --actor mdc-san --seeds 10 --processes 2
+$b --actor mdc-san --seeds 10 --processes 2 --precision bf16-mixed
+$b --actor dan --seeds 10 --processes 2
+$b --actor dan --seeds 10 --processes 2 --precision bf16-mixed
+$b --actor dan --seeds 1 --threads 2
+python "$(dirname "$0")/sb3_throughput.py" --env Hopper-v5 --steps "$steps" --warmup 300 --threads 2
