@@ -6,7 +6,7 @@ same hyperparameters, on Hopper-v5, 2 seeds, 100k steps, evaluation every 5k ste
     python benchmarks/hopper_100k.py ours mdc-san  results/hopper_100k/mdc-san-bf16 bf16-mixed
     python benchmarks/hopper_100k.py ours dan      results/hopper_100k/dan-bf16 bf16-mixed
     python benchmarks/hopper_100k.py sb3 SEED      results/hopper_100k/sb3-td3
-    python benchmarks/hopper_100k.py plot          results/hopper_100k
+    python benchmarks/hopper_100k.py plot          results/hopper_100k   (every folder in it)
 
 Each of ours is one `mdcsan train` run (both seeds in one process); SB3 runs one seed per process.
 Ours evaluates with episode k reset with seed k; SB3's evaluation uses the same protocol through
@@ -77,7 +77,7 @@ def plot(root: Path) -> None:
     from matplotlib.figure import Figure
 
     curves = {}
-    for name in ("dan", "dan-bf16", "mdc-san", "mdc-san-bf16", "sb3-td3"):
+    for name in sorted(d.name for d in root.iterdir() if d.is_dir()):
         files = sorted((root / name).glob("evaluations*.csv"))
         rows = [r for f in files for r in csv.DictReader(open(f))]
         if not rows:
@@ -96,8 +96,8 @@ def plot(root: Path) -> None:
         ax.plot(x, m, label=f"{name} ({n} seeds)")
         ax.fill_between(x, m - s / 2, m + s / 2, alpha=0.2)
     ax.set(xlabel="environment steps", ylabel="evaluation return (10 episodes)",
-           title="Hopper-v5 TD3: mdcsan (fp32, bf16-mixed) vs Stable-Baselines3 (band: half a std)")
-    ax.legend()
+           title="Hopper-v5 TD3, mdcsan and Stable-Baselines3 (band: half a std)")
+    ax.legend(fontsize="small")
     fig.savefig(root / "hopper_100k.png", dpi=120)
     with open(root / "summary.md", "w") as f:
         f.write("| actor | seeds | final return (mean over seeds) | best seed-averaged return "

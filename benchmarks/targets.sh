@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The speed issue's targets on 2 CPU cores, side by side in one run: one seed uses both cores as two
-# torch threads; ten seeds run as two training processes of five seeds, one thread each (how
-# `mdcsan experiment` uses the cores: one process per configuration).
+# torch threads; ten seeds run as two training processes of five seeds, one thread each (as two
+# `mdcsan train` runs of seeds 0-4 and 5-9 side by side would).
 # Usage: bash benchmarks/targets.sh [STEPS] > benchmarks/results/targets-DATE.jsonl
-# then: python benchmarks/table.py benchmarks/results/targets-DATE.jsonl
+# then: python benchmarks/table.py benchmarks/results/targets-DATE.jsonl   (one run in full)
+#       python benchmarks/targets_table.py RUN1.jsonl RUN2.jsonl ...        (runs side by side)
 set -euo pipefail
 steps=${1:-1000}
 b="mdcsan bench --env Hopper-v5 --steps $steps --warmup 300 --json"

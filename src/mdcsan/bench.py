@@ -130,9 +130,9 @@ def _child(kwargs: dict[str, Any], barrier: threading.Barrier, results: multipro
 def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = None,
                         **kwargs: Any) -> dict[str, Any]:
     """Split ``seeds`` into ``processes`` near-equal blocks and benchmark each block in its own
-    process, all at once, their timed steps started together (how ``mdcsan experiment`` uses
-    several cores: one training process per configuration). Aggregate throughput = all timed
-    seed-steps over the span from the first process's start to the last one's end.
+    process, all at once, their timed steps started together (as ``mdcsan train`` runs of seeds
+    0-4 and 5-9 side by side would use two cores). Aggregate throughput = all timed seed-steps over
+    the span from the first process's start to the last one's end.
 
     ``kwargs`` are :func:`benchmark`'s; ``threads`` defaults to the cores divided among the processes.
     """
@@ -206,8 +206,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per process (default: torch's choice; with --processes, the cores divided among them)")
     p.add_argument("--processes", type=int, default=1,
-                   help="split the seeds among this many training processes run at once, as `mdcsan experiment` "
-                   "runs configurations side by side; reports their aggregate (default 1)")
+                   help="split the seeds among this many training processes run at once (as `mdcsan train "
+                   "--seeds 0 1 2 3 4` beside `--seeds 5 6 7 8 9`); reports their aggregate (default 1)")
     p.add_argument("--eval-episodes", type=int, default=2, help="episodes of the timed evaluation (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
