@@ -81,31 +81,6 @@ def test_compiled_forward_equals_plain(neuron):
         assert torch.equal(rates[k], rates_c[k]), k
 
 
-@pytest.mark.parametrize("neuron", ["dn", "lif", "dn-learnable"])
-def test_bf16_hidden_spikes_change_nothing(neuron, monkeypatch):
-    """Under bf16 autocast the hidden layers hand their spikes to the next product in bfloat16
-    (0 and 1 are exact in it): actions, firing rates and every parameter gradient are bitwise those
-    of float32 spikes that autocast casts for the product."""
-    import mdcsan.actors as actors
-
-    obs = torch.randn(2, 8, OBS)
-    results = []
-    for spikes_in_bf16 in (True, False):
-        if not spikes_in_bf16:
-            monkeypatch.setattr(actors, "_matmul_dtype", lambda x: x.dtype)
-        actor = make_actor("mdc-san", OBS, ACT, seeds=(0, 1), neuron=neuron, hidden_sizes=(32, 32))
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            a, rates = actor.forward_with_stats(obs)
-        grads = torch.autograd.grad(a.sum(), list(actor.parameters()))
-        results.append((a, rates, grads))
-    (a1, r1, g1), (a2, r2, g2) = results
-    assert torch.equal(a1, a2) and r1["hidden1"].sum() > 0
-    for k in r1:
-        assert r1[k].dtype == torch.float32 and torch.equal(r1[k], r2[k]), k
-    assert len(g1) == len(g2) and all(torch.equal(x, y) for x, y in zip(g1, g2))
-    assert all(x.abs().sum() > 0 for x in g1)
-
-
 def test_pop_coding_computes_layer_one_once():
     actor = make_actor("mdc-san", OBS, ACT)
     calls = []

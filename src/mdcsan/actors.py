@@ -97,12 +97,6 @@ class PopDAN(Actor):
         return self.act_limit * torch.tanh(self.decoder(self.mlp(self.encoder(obs)))), {}
 
 
-def _matmul_dtype(x: Tensor) -> torch.dtype:
-    """The dtype matrix products on ``x``'s device compute in: autocast's where it is on, else ``x``'s."""
-    device = x.device.type
-    return torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else x.dtype
-
-
 def _make_neuron(kind: str, size: int, gens, threshold, window, current_decay, voltage_decay, theta) -> nn.Module:
     if kind == "dn":
         return DN(theta, current_decay, threshold, window)
@@ -186,10 +180,8 @@ class SpikingActor(Actor):
             syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
             constant = False
         for i, neuron in enumerate(self.neurons):
-            # a hidden layer's spikes (exactly 0 or 1) come out in the next product's precision
-            out_dtype = _matmul_dtype(obs) if i + 1 < len(self.layers) else obs.dtype
-            spikes = run_layer_fast(neuron, syn, t, constant, out_dtype)
-            stats[self.layer_names[i]] = spikes.detach().to(obs.dtype).mean(dim=(1, 3))
+            spikes = run_layer_fast(neuron, syn, t, constant)
+            stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
                 syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
                 constant = False

@@ -206,7 +206,7 @@ class _DNChain(torch.autograd.Function):
     so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step)."""
 
     @staticmethod
-    def forward(ctx, syn, theta_t, neuron, timesteps, constant, out_dtype):
+    def forward(ctx, syn, theta_t, neuron, timesteps, constant):
         theta = neuron.thetas() if theta_t is None else theta_t
         state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs, us = [], [], []
@@ -220,7 +220,7 @@ class _DNChain(torch.autograd.Function):
         u_all = torch.stack(us, dim=1) if theta_t is not None else None
         ctx.save_for_backward(torch.stack(vs, dim=1), u_all, theta_t)
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1).to(out_dtype)
+        return torch.stack(out, dim=1)
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -228,7 +228,6 @@ class _DNChain(torch.autograd.Function):
         neuron, constant = ctx.neuron, ctx.constant
         tv, tu, tr, ts = neuron.thetas() if theta_t is None else theta_t
         th, win, d = neuron.threshold, neuron.window, neuron.current_decay
-        grad_out = grad_out.to(v_all.dtype)
         gvr_next = gur_next = gc_next = 0.0  # adjoints of step t+1's vr, ur and c
         grads, dtheta = [], [0.0, 0.0, 0.0, 0.0]
         for t in reversed(range(ctx.timesteps)):
@@ -258,7 +257,7 @@ class _DNChain(torch.autograd.Function):
         grad_theta = None
         if theta_t is not None and ctx.needs_input_grad[1]:
             grad_theta = torch.stack([g.sum_to_size(theta_t.shape[1:]) for g in dtheta])
-        return _input_grad(grads, constant), grad_theta, None, None, None, None
+        return _input_grad(grads, constant), grad_theta, None, None, None
 
 
 class _LIFChain(torch.autograd.Function):
@@ -266,7 +265,7 @@ class _LIFChain(torch.autograd.Function):
     reverse-time recursion (see :class:`_DNChain`)."""
 
     @staticmethod
-    def forward(ctx, syn, neuron, timesteps, constant, out_dtype):
+    def forward(ctx, syn, neuron, timesteps, constant):
         state = neuron.initial_state(syn if constant else syn[:, 0])
         out, vs = [], []
         for t in range(timesteps):
@@ -275,12 +274,11 @@ class _LIFChain(torch.autograd.Function):
             vs.append(state.v)
         ctx.save_for_backward(torch.stack(vs, dim=1))
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1).to(out_dtype)
+        return torch.stack(out, dim=1)
 
     @staticmethod
     def backward(ctx, grad_out):
         (v_all,) = ctx.saved_tensors
-        grad_out = grad_out.to(v_all.dtype)
         n = ctx.neuron
         th, win, dc, dv = n.threshold, n.window, n.current_decay, n.voltage_decay
         gv_next = gc_next = 0.0
@@ -295,23 +293,17 @@ class _LIFChain(torch.autograd.Function):
             gc = gv + dc * gc_next
             grads.append(gc)
             gv_next, gc_next = gv, gc
-        return _input_grad(grads, ctx.constant), None, None, None, None
+        return _input_grad(grads, ctx.constant), None, None, None
 
 
-def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
-                   out_dtype: torch.dtype | None = None) -> Tensor:
+def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
     """:func:`run_layer` with a hand-derived backward pass that stores only the membrane potential
     V of each step (and U for learnable DNs): the same spikes, the same gradients (tested), a
-    fraction of the memory traffic. The training path of the spiking actors.
-
-    ``out_dtype`` (default: ``syn``'s) is the dtype of the returned spikes; spikes are 0 or 1, so a
-    narrower one (bfloat16, for the next layer's bf16 matrix product) holds them exactly and halves
-    the memory they take."""
-    out_dtype = syn.dtype if out_dtype is None else out_dtype
+    fraction of the memory traffic. The training path of the spiking actors."""
     if neuron.kind == "lif":
-        return _LIFChain.apply(syn, neuron, timesteps, constant, out_dtype)
+        return _LIFChain.apply(syn, neuron, timesteps, constant)
     theta = neuron.thetas()
-    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant, out_dtype)
+    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:
