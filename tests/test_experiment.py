@@ -14,7 +14,7 @@ import pytest
 
 from mdcsan.cli import build_parser, main
 from mdcsan.errors import UserError
-from mdcsan.experiment import expand_grid, load_grid, plan, run_state, scale, shipped_grids
+from mdcsan.experiment import expand_grid, load_grid, plan, run_state, scale, shipped_grids, split_seeds
 from mdcsan.train import TrainConfig
 
 TASKS = ["Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
@@ -224,3 +224,26 @@ def test_configuration_locked_by_another_process_is_not_run(tmp_path, capsys):
         assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 1
     assert "busy: another process is training" in capsys.readouterr().out
     assert not (runs / "Pendulum-v1_dan").exists()
+
+
+def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
+    """--seeds-per-run K: each configuration trains as near-equal runs of at most K seeds, each in
+    its own folder and process, every seed exactly once; K >= all seeds keeps the folder name."""
+    full = expand_grid(load_grid("paper-main"))
+    blocks = split_seeds(full, 4)
+    assert len(blocks) == 3 * len(full)
+    first = [c for c in blocks if c.name.startswith(full[0].name)]
+    assert [(c.name.removeprefix(full[0].name), c.train.seeds) for c in first] == \
+        [("_seeds0-3", [0, 1, 2, 3]), ("_seeds4-6", [4, 5, 6]), ("_seeds7-9", [7, 8, 9])]
+    assert all(dataclasses.replace(c.train, seeds=full[0].train.seeds) == full[0].train for c in first)
+    assert [c.name for c in split_seeds(full, 10)] == [c.name for c in full]
+    assert [c.name for c in split_seeds(scale(full[:1], seeds=[3, 7]), 1)] == [f"{full[0].name}_seed{s}" for s in (3, 7)]
+    with pytest.raises(UserError, match="at least 1"):
+        split_seeds(full, 0)
+
+    runs = tmp_path / "runs"
+    assert main(["experiment", "paper-main", "--total-steps", "500", "--seeds-per-run", "5", "--runs-dir", str(runs),
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "12 configurations as 24 runs" in out and out.count("start a new run") == 24
+    assert f"--run-dir {runs}/Hopper-v5_dan_seeds5-9 --env Hopper-v5 --actor dan --seeds 5 6 7 8 9 " in out

@@ -23,6 +23,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from .actors import ACTORS
 from .errors import UserError
+from .experiment import seed_blocks
 from .td3 import PRECISIONS
 from .train import TrainConfig, prepare_run
 
@@ -141,11 +142,9 @@ def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = N
     threads = threads or max(1, (os.cpu_count() or 1) // processes)
     ctx = multiprocessing.get_context("spawn")
     barrier, results = ctx.Barrier(processes), ctx.Queue()
-    sizes = [seeds // processes + (i < seeds % processes) for i in range(processes)]
-    starts = [sum(sizes[:i]) for i in range(processes)]
-    children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=n, first_seed=first, threads=threads),
-                                                 barrier, results))
-                for n, first in zip(sizes, starts)]
+    children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=len(block), first_seed=block[0],
+                                                      threads=threads), barrier, results))
+                for block in seed_blocks(range(seeds), processes)]
     for c in children:
         c.start()
     outcomes = [results.get() for _ in children]

@@ -238,6 +238,35 @@ def scale(configurations: Sequence[Configuration], total_steps: int | None = Non
     return out
 
 
+def seed_blocks(seeds: Sequence[int], blocks: int) -> list[list[int]]:
+    """``seeds`` in order as ``blocks`` consecutive blocks whose sizes differ by at most one."""
+    sizes = [len(seeds) // blocks + (i < len(seeds) % blocks) for i in range(blocks)]
+    return [list(seeds[sum(sizes[:i]):sum(sizes[:i + 1])]) for i in range(blocks)]
+
+
+def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
+    """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
+    ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
+    block; ``NAME_seedA`` for one seed) and so its own training process; ``None`` keeps every configuration whole. Smaller
+    processes train faster per seed on a CPU (their tensors stay in cache), and ``mdcsan report``
+    pools the blocks' seeds again."""
+    if per_run is None:
+        return list(configurations)
+    if per_run < 1:
+        raise UserError(f"--seeds-per-run must be at least 1, got {per_run}")
+    out = []
+    for c in configurations:
+        seeds = c.train.seeds
+        blocks = -(-len(seeds) // per_run)
+        if blocks == 1:
+            out.append(c)
+            continue
+        for block in seed_blocks(seeds, blocks):
+            suffix = f"_seeds{block[0]}-{block[-1]}" if len(block) > 1 else f"_seed{block[0]}"
+            out.append(Configuration(c.name + suffix, dataclasses.replace(c.train, seeds=block)))
+    return out
+
+
 def plan(configurations: Sequence[Configuration], runs_dir: Path) -> list[Job]:
     """Bind each configuration to its run folder under ``runs_dir``."""
     return [Job(c, Path(runs_dir)) for c in configurations]
@@ -437,6 +466,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--total-steps", type=int, metavar="N",
                    help="steps per seed instead of the grid's; evaluation every min(eval_every, N) steps")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds instead of the grid's")
+    p.add_argument("--seeds-per-run", type=int, metavar="K",
+                   help="train each configuration's seeds as runs of at most K seeds (folders NAME_seedsA-B), one "
+                   "process each; smaller processes train faster per seed on a CPU, and with --backend ray they run "
+                   "side by side (on 2 cores: K = 5 for 10 seeds). mdcsan report pools the seeds again (default: "
+                   "all seeds in one run)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), metavar="DIR",
                    help="folder of the run folders (default: runs)")
     p.add_argument("--dry-run", action="store_true",
@@ -456,8 +490,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan experiment`` from parsed arguments; returns the exit status."""
     grid = load_grid(args.grid)
-    jobs = plan(scale(expand_grid(grid), args.total_steps, args.seeds), args.runs_dir)
-    print(f"experiment {grid['name']}: {len(jobs)} configurations in {args.runs_dir}")
+    configurations = scale(expand_grid(grid), args.total_steps, args.seeds)
+    jobs = plan(split_seeds(configurations, args.seeds_per_run), args.runs_dir)
+    runs = f" as {len(jobs)} runs" if len(jobs) != len(configurations) else ""
+    print(f"experiment {grid['name']}: {len(configurations)} configurations{runs} in {args.runs_dir}")
     if args.dry_run:
         for i, job in enumerate(jobs, 1):
             state = run_state(job.run_dir, job.configuration.train)
