@@ -10,10 +10,11 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import multiprocessing.synchronize
 import os
+import queue
 import resource
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -120,7 +121,8 @@ def _measure(trainer, steps: int, warmup: int, ready: Callable[[], None] | None)
     }
 
 
-def _child(kwargs: dict[str, Any], barrier: threading.Barrier, results: multiprocessing.Queue) -> None:
+def _child(kwargs: dict[str, Any], barrier: multiprocessing.synchronize.Barrier,
+           results: multiprocessing.Queue) -> None:
     try:
         results.put(("ok", benchmark(**kwargs, ready=lambda: barrier.wait(timeout=3600))))
     except BaseException as exc:  # report any failure to the parent, and release the others
@@ -147,7 +149,17 @@ def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = N
                 for block in seed_blocks(range(seeds), processes)]
     for c in children:
         c.start()
-    outcomes = [results.get() for _ in children]
+    outcomes: list[tuple[str, Any]] = []
+    while len(outcomes) < len(children):
+        try:
+            outcomes.append(results.get(timeout=5))
+        except queue.Empty:  # a process killed before it could report: stop the others
+            dead = [c.exitcode for c in children if c.exitcode not in (None, 0)]
+            if dead:
+                for c in children:
+                    c.terminate()
+                raise UserError(f"a benchmark process died (exit status {dead[0]}) before reporting; "
+                                "run with --processes 1 to see its error") from None
     for c in children:
         c.join()
     errors = [msg for kind, msg in outcomes if kind == "error"]
@@ -203,7 +215,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--precision", default="fp32", choices=PRECISIONS)
     p.add_argument("--no-fused", dest="fused", action="store_false", help="the plain update and neuron loop, not compiled")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads per process (default: torch's choice; with --processes, the cores divided among them)")
+                   help="torch CPU threads per process (default: torch's choice; with --processes, the cores "
+                   "divided among them)")
     p.add_argument("--processes", type=int, default=1,
                    help="split the seeds among this many training processes run at once (as `mdcsan train "
                    "--seeds 0 1 2 3 4` beside `--seeds 5 6 7 8 9`); reports their aggregate (default 1)")

@@ -247,9 +247,9 @@ def seed_blocks(seeds: Sequence[int], blocks: int) -> list[list[int]]:
 def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
     """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
     ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
-    block; ``NAME_seedA`` for one seed) and so its own training process; ``None`` keeps every configuration whole. Smaller
-    processes train faster per seed on a CPU (their tensors stay in cache), and ``mdcsan report``
-    pools the blocks' seeds again."""
+    block; ``NAME_seedA`` for one seed) and so its own training process; ``None`` keeps every
+    configuration whole. Smaller processes train faster per seed on a CPU (their tensors stay in
+    cache), and ``mdcsan report`` pools the blocks' seeds again."""
     if per_run is None:
         return list(configurations)
     if per_run < 1:
