@@ -10,13 +10,11 @@ print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for r in rows:
     impl = r.get("impl", "mdcsan")
     split = r.get("time_split_s")
-    act, env = (f"{split[k] / r['steps'] * 1e3:.2f}" for k in ("act", "env")) if split else ("", "")
-    fused = {True: "yes", False: "no"}.get(r.get("fused"), "")
     procs = r.get("processes", 1)
+    # act and env ms per step and process (bench sums the time split over its processes)
+    act, env = (f"{split[k] / r['steps'] / procs * 1e3:.2f}" for k in ("act", "env")) if split else ("", "")
+    fused = {True: "yes", False: "no"}.get(r.get("fused"), "")
     threads = f"{r.get('threads', '')}" + (f" x {procs} processes" if procs > 1 else "")
-    # with several processes, act and env are summed over them: per step and process
-    if split and procs > 1:
-        act, env = (f"{split[k] / r['steps'] / procs * 1e3:.2f}" for k in ("act", "env"))
     print(f"| {impl} | {r['actor']} | {r['seeds']} | {threads} | {r.get('precision', 'fp32')} | {fused} | "
           f"{r['steps_per_s_per_seed']:.1f} | {r['seed_steps_per_s']:.1f} | {act} | {env} | {r.get('update_ms', '')} | "
           f"{r.get('achieved_gflop_per_s', '')} | {r.get('peak_rss_mb', '')} |")

@@ -185,12 +185,18 @@ def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) ->
     given its synaptic input: ``[E, B, n]`` (the same at every step) when ``constant``, else
     ``[E, T, B, n]``. Autograd through every step: the plain reference that
     :func:`run_layer_fast` is tested equal to."""
+    return _chain(neuron, syn, timesteps, constant)[0]
+
+
+def _chain(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> tuple[Tensor, list]:
+    """:func:`run_layer`'s spikes ``[E, T, B, n]`` and the neuron state after every step."""
     state = neuron.initial_state(syn if constant else syn[:, 0])
-    out = []
+    out, states = [], []
     for t in range(timesteps):
         o, state = neuron.step(syn if constant else syn[:, t], state)
         out.append(o)
-    return torch.stack(out, dim=1)
+        states.append(state)
+    return torch.stack(out, dim=1), states
 
 
 def _input_grad(grads: list[Tensor], constant: bool) -> Tensor:
@@ -201,26 +207,18 @@ def _input_grad(grads: list[Tensor], constant: bool) -> Tensor:
 
 class _DNChain(torch.autograd.Function):
     """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd,
-    keeping only V and U of every step. Backward: the reverse-time adjoint recursion of Algorithm 1
+    keeping only V of every step (and U for a learnable theta). Backward: the reverse-time adjoint recursion of Algorithm 1
     lines 7-14 with the pseudo-gradient ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand,
     so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step)."""
 
     @staticmethod
     def forward(ctx, syn, theta_t, neuron, timesteps, constant):
-        theta = neuron.thetas() if theta_t is None else theta_t
-        state = neuron.initial_state(syn if constant else syn[:, 0])
-        out, vs, us = [], [], []
-        for t in range(timesteps):
-            o, state = dn_step(syn if constant else syn[:, t], state, theta, neuron.current_decay,
-                               neuron.threshold, neuron.window)
-            out.append(o)
-            vs.append(state.v)
-            us.append(state.u)
+        spikes, states = _chain(neuron, syn, timesteps, constant)
         # U enters the backward pass only through the gradients of a learnable theta
-        u_all = torch.stack(us, dim=1) if theta_t is not None else None
-        ctx.save_for_backward(torch.stack(vs, dim=1), u_all, theta_t)
+        u_all = torch.stack([s.u for s in states], dim=1) if theta_t is not None else None
+        ctx.save_for_backward(torch.stack([s.v for s in states], dim=1), u_all, theta_t)
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1)
+        return spikes
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -266,15 +264,10 @@ class _LIFChain(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, syn, neuron, timesteps, constant):
-        state = neuron.initial_state(syn if constant else syn[:, 0])
-        out, vs = [], []
-        for t in range(timesteps):
-            o, state = neuron.step(syn if constant else syn[:, t], state)
-            out.append(o)
-            vs.append(state.v)
-        ctx.save_for_backward(torch.stack(vs, dim=1))
+        spikes, states = _chain(neuron, syn, timesteps, constant)
+        ctx.save_for_backward(torch.stack([s.v for s in states], dim=1))
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return torch.stack(out, dim=1)
+        return spikes
 
     @staticmethod
     def backward(ctx, grad_out):

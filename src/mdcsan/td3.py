@@ -43,13 +43,13 @@ class TD3:
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self.updates = 0
         self._critic_loss, self._actor_loss = self.critic_loss, self.actor_loss
+        self._device_type = next(critic.parameters()).device.type
         if config.precision not in PRECISIONS:
             raise ValueError(f"unknown precision {config.precision!r}; allowed: {', '.join(PRECISIONS)}")
 
     def autocast(self) -> torch.autocast:
         """The matmul precision context of the update (a no-op for fp32)."""
-        device = next(self.critic.parameters()).device.type
-        return torch.autocast(device, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
+        return torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
 
     def compile(self) -> "TD3":
         """Compile both losses, forward and backward, with TorchInductor (static shapes): the
