@@ -14,11 +14,12 @@ def test_bench_json(capsys):
     assert abs(r["seed_steps_per_s"] - 2 * r["steps_per_s_per_seed"]) < 0.02
     assert set(r["time_split_s"]) == {"act", "env", "update", "eval"}
     assert r["update_gflop"] > 0.05 and r["peak_rss_mb"] > 100
+    assert r["buffer_size"] == 1_000_000  # training's replay capacity: costs that grow with it show
 
 
 def test_bench_text(capsys):
     assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "1", "--steps", "20",
-                 "--warmup", "100"]) == 0
+                 "--warmup", "100", "--buffer-size", "5000"]) == 0
     out = capsys.readouterr().out
     assert "seed-steps/s" in out and "GFLOP/s" in out and "peak RSS" in out
 

@@ -1,6 +1,7 @@
 """Replay storage (one copy of each observation) and running observation statistics."""
 
 import numpy as np
+import pytest
 import torch
 
 from mdcsan.replay import NORM_EPS, ReplayStore, RunningNorm
@@ -44,6 +45,17 @@ def test_samples_are_exactly_the_stored_transitions():
         assert seen <= known
         assert len(seen) == 16  # every transition reachable, none across an episode boundary
     assert batch["term"].sum() > 0
+
+
+def test_sampling_an_empty_store_raises_instead_of_looping():
+    with pytest.raises(RuntimeError, match="empty replay store"):
+        ReplayStore(2, 3, 2, capacity=10).sample(4)
+    # a two-slot ring: the next episode's first observation overwrites the only transition's start
+    store = ReplayStore(1, 3, 2, capacity=2)
+    fill(store, [(1, True)])
+    assert int(store.size()[0]) == 0
+    with pytest.raises(RuntimeError, match="empty replay store"):
+        store.sample(4)
 
 
 def test_one_copy_of_each_observation():

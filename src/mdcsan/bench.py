@@ -32,11 +32,13 @@ from .train import TrainConfig, prepare_run
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: int = 10, steps: int = 3000,
               warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100, first_seed: int = 0,
+              buffer_size: int = TrainConfig.buffer_size,
               ready: Callable[[], None] | None = None) -> dict[str, Any]:
     """Measure ``steps`` training steps of seeds ``first_seed .. first_seed + seeds - 1`` after
     ``warmup`` random steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
-    called between the warm-up and the timed steps. Returns a flat dict of figures (see
-    ``mdcsan bench --help``)."""
+    called between the warm-up and the timed steps. The replay store has training's capacity
+    unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
+    flat dict of figures (see ``mdcsan bench --help``)."""
     if seeds < 1 or steps < 1 or warmup < batch_size:
         raise UserError(f"need --seeds >= 1, --steps >= 1 and --warmup >= the batch size ({batch_size})")
     if threads:
@@ -44,7 +46,7 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: int = 10, s
     cfg = TrainConfig(env=env, actor=actor, seeds=list(range(first_seed, first_seed + seeds)),
                       total_steps=10 ** 9, eval_every=10 ** 9,
                       eval_episodes=eval_episodes, start_steps=warmup, batch_size=batch_size,
-                      buffer_size=warmup + steps + 1000, device=device, progress=False, fused=fused,
+                      buffer_size=buffer_size, device=device, progress=False, fused=fused,
                       precision=precision)
     with tempfile.TemporaryDirectory(prefix="mdcsan-bench-") as tmp:
         trainer = prepare_run(cfg, tmp)
@@ -106,7 +108,7 @@ def _measure(trainer, steps: int, warmup: int, ready: Callable[[], None] | None)
         "env": cfg.env, "actor": cfg.actor, "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
         "steps": steps, "device": cfg.device,
         "fused": cfg.use_fused(),
-        "precision": cfg.precision, "batch_size": cfg.batch_size, "threads": torch.get_num_threads(),
+        "precision": cfg.precision, "batch_size": cfg.batch_size, "buffer_size": cfg.buffer_size, "threads": torch.get_num_threads(),
         "torch": torch.__version__, "steps_per_s_per_seed": round(per_seed, 2),
         "seed_steps_per_s": round(per_seed * e, 2),
         "time_split_s": {"act": round(times["act"], 3), "env": round(times["env"], 3),
@@ -220,6 +222,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--processes", type=int, default=1,
                    help="split the seeds among this many training processes run at once (as `mdcsan train "
                    "--seeds 0 1 2 3 4` beside `--seeds 5 6 7 8 9`); reports their aggregate (default 1)")
+    p.add_argument("--buffer-size", type=int, default=TrainConfig.buffer_size,
+                   help=f"replay capacity per seed, as in training (default {TrainConfig.buffer_size})")
     p.add_argument("--eval-episodes", type=int, default=2, help="episodes of the timed evaluation (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -227,7 +231,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     kwargs = dict(env=args.env, actor=args.actor, steps=args.steps, warmup=args.warmup, device=args.device,
-                  fused=args.fused, precision=args.precision, eval_episodes=args.eval_episodes)
+                  fused=args.fused, precision=args.precision, eval_episodes=args.eval_episodes,
+                  buffer_size=args.buffer_size)
     if args.processes == 1:
         result = benchmark(seeds=args.seeds, threads=args.threads, **kwargs)
     else:

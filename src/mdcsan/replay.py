@@ -125,16 +125,23 @@ class ReplayStore:
         """Transitions stored per seed, ``[E]``."""
         return self.starts.sum(dim=1)
 
+    #: Rejection rounds after which :meth:`sample` checks that no seed's store is empty.
+    EMPTY_CHECK_ROUNDS = 16
+
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """``batch_size`` transitions per seed, uniformly over each seed's stored transitions
         (rejection sampling over slots). Returns raw ``obs``/``next_obs`` ``[E, B, obs_dim]``,
         ``act`` ``[E, B, act_dim]``, ``rew`` and ``term`` ``[E, B]``."""
-        if int(self.size().min()) == 0:
-            raise RuntimeError("cannot sample from an empty replay store")
         filled = torch.clamp(self.written, max=self.capacity).unsqueeze(1)
         chosen = torch.empty(self.n_seeds, batch_size, dtype=torch.long, device=self.device)
         missing = torch.ones(self.n_seeds, batch_size, dtype=torch.bool, device=self.device)
+        rounds = 0
         while bool(missing.any()):
+            # counting the stored transitions reads the whole store (22 ms for 10 seeds x 1M slots),
+            # so it is only done when draws keep missing: an empty seed would loop for ever
+            rounds += 1
+            if rounds == self.EMPTY_CHECK_ROUNDS and int(self.size().min()) == 0:
+                raise RuntimeError("cannot sample from an empty replay store")
             cand = (torch.rand(self.n_seeds, batch_size, generator=generator, device=self.device) * filled).long()
             ok = self.starts.gather(1, cand) & missing
             chosen = torch.where(ok, cand, chosen)
