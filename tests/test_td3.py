@@ -9,7 +9,7 @@ import torch
 from mdcsan.actors import make_actor
 from mdcsan.critics import TwinCritic
 from mdcsan.replay import RunningNorm
-from mdcsan.td3 import TD3, TD3Config
+from mdcsan.td3 import TD3, AdamStep, TD3Config
 
 
 def build(name="dan", seeds=(0, 1, 2), obs_dim=5, act_dim=2):
@@ -143,3 +143,36 @@ def test_compiled_update_equals_plain(name):
     for opt in ("actor_opt", "critic_opt"):
         for sa, sb in zip(getattr(plain, opt).state.values(), getattr(comp, opt).state.values()):
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], rtol=1e-10, atol=1e-14)
+
+
+def test_adam_step_equals_adam_step_of_torch():
+    """AdamStep moves parameters and optimiser state exactly as Adam.step does: before the state
+    exists, when a parameter has no gradient (Adam skips it), and after loading a state dict."""
+    torch.manual_seed(0)
+    nets = [torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2)) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    opts = [torch.optim.Adam(net.parameters(), lr=1e-2, fused=True) for net in nets]
+    fast = AdamStep(opts[1])
+    saved = None
+    for step in range(8):
+        x = torch.randn(16, 4)
+        for net in nets:
+            net.zero_grad(set_to_none=True)
+            net(x).square().mean().backward()
+            if step == 4:  # the first layer gets no gradient this step
+                net[0].weight.grad = net[0].bias.grad = None
+        opts[0].step()
+        fast()
+        for p, q in zip(nets[0].parameters(), nets[1].parameters()):
+            assert torch.equal(p, q)
+        if step == 5:
+            saved = (copy.deepcopy(nets[1].state_dict()), copy.deepcopy(opts[1].state_dict()))
+            nets[1][0].weight.data.fill_(1.0)  # then overwritten by the load below
+            nets[1].load_state_dict(saved[0])
+            opts[1].load_state_dict(saved[1])
+            fast.reset()
+    for p, q in zip(nets[0].parameters(), nets[1].parameters()):
+        s0, s1 = opts[0].state[p], opts[1].state[q]
+        assert all(torch.equal(s0[k], s1[k]) for k in ("exp_avg", "exp_avg_sq", "step"))
+    with pytest.raises(ValueError, match="one parameter group of fused Adam"):
+        AdamStep(torch.optim.Adam(nets[0].parameters(), amsgrad=True, fused=True))

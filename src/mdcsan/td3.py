@@ -18,6 +18,43 @@ from .replay import RunningNorm
 PRECISIONS = ("fp32", "bf16-mixed")
 
 
+class AdamStep:
+    """``opt.step()`` of a ``torch.optim.Adam(fused=True)`` with one parameter group on one device,
+    calling the fused kernel on tensor lists gathered once. Adam's own step sorts its tensors by
+    device and dtype on every call, which at one seed costs more than the kernel does. Takes
+    Adam's own step while the optimiser state is not yet created and whenever a parameter has no
+    gradient (Adam skips such parameters). Call :meth:`reset` after ``opt.load_state_dict``,
+    which replaces the state tensors. Bitwise equal to ``opt.step()`` (tested)."""
+
+    def __init__(self, opt: torch.optim.Adam) -> None:
+        group = opt.param_groups[0]
+        if len(opt.param_groups) != 1 or not group["fused"] or group["amsgrad"] or group["maximize"]:
+            raise ValueError("AdamStep needs one parameter group of fused Adam without amsgrad or maximize")
+        self.opt, self.group = opt, group
+        self.lists: tuple[list[Tensor], list[Tensor], list[Tensor]] | None = None
+
+    def reset(self) -> None:
+        self.lists = None
+
+    @torch.no_grad()
+    def __call__(self) -> None:
+        params = self.group["params"]
+        grads = [p.grad for p in params]
+        if self.lists is None or any(g is None for g in grads):
+            self.opt.step()
+            if all(p in self.opt.state for p in params):
+                states = [self.opt.state[p] for p in params]
+                self.lists = ([s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states],
+                              [s["step"] for s in states])
+            return
+        exp_avgs, exp_avg_sqs, steps = self.lists
+        g = self.group
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
+                           beta1=g["betas"][0], beta2=g["betas"][1], weight_decay=g["weight_decay"], eps=g["eps"],
+                           maximize=False)
+
+
 @dataclass
 class TD3Config:
     gamma: float = 0.99
@@ -41,6 +78,7 @@ class TD3:
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
+        self._actor_step, self._critic_step = AdamStep(self.actor_opt), AdamStep(self.critic_opt)
         self.updates = 0
         self._critic_loss, self._actor_loss = self.critic_loss, self.actor_loss
         self._device_type = next(critic.parameters()).device.type
@@ -96,7 +134,7 @@ class TD3:
         critic_loss, q1 = self._critic_loss(obs, next_obs, act, batch["rew"], batch["term"], noise)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.sum().backward()
-        self.critic_opt.step()
+        self._critic_step()
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.mean(dim=1)}
 
         self.updates += 1
@@ -105,7 +143,7 @@ class TD3:
             actor_loss = self._actor_loss(obs)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.sum().backward()
-            self.actor_opt.step()
+            self._actor_step()
             self.critic.requires_grad_(True)
             metrics["actor_loss"] = actor_loss.detach()
             with torch.no_grad():  # Polyak averaging of both targets
@@ -122,4 +160,6 @@ class TD3:
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
+        self._actor_step.reset()
+        self._critic_step.reset()
         self.updates = int(state["updates"])
