@@ -2,6 +2,7 @@
 python benchmarks/targets_table.py RUN1.jsonl RUN2.jsonl ..."""
 
 import json
+import statistics
 import sys
 
 TARGETS = {("mdc-san", 1): ">= 220", ("mdc-san", 10): ">= 500", ("dan", 10): ">= 1000", ("dan", 1): "> SB3"}
@@ -14,8 +15,10 @@ for i, run in enumerate(runs):
         key = ("mdcsan" if ours else "Stable-Baselines3 TD3", r["actor"] if ours else "dan", r["seeds"],
                r.get("precision", "fp32"), TARGETS.get((r["actor"], r["seeds"]), "") if ours else "")
         rows.setdefault(key, [None] * len(runs))[i] = r["seed_steps_per_s"]
-print("| implementation | actor | seeds | precision | target | " + " | ".join(f"run {i + 1}" for i in range(len(runs))) + " |")
-print("|---|---|---|---|---|" + "---|" * len(runs))
+print("| implementation | actor | seeds | precision | target | " + " | ".join(f"run {i + 1}" for i in range(len(runs)))
+      + " | median |")
+print("|---|---|---|---|---|" + "---|" * (len(runs) + 1))
 for key, values in rows.items():
     cells = " | ".join("" if v is None else f"{v:.1f}" for v in values)
-    print("| " + " | ".join(map(str, key)) + f" | {cells} |")
+    median = statistics.median(v for v in values if v is not None)
+    print("| " + " | ".join(map(str, key)) + f" | {cells} | {median:.1f} |")
