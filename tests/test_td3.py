@@ -147,13 +147,13 @@ def test_compiled_update_equals_plain(name):
 
 def test_adam_step_equals_adam_step_of_torch():
     """AdamStep moves parameters and optimiser state exactly as Adam.step does: before the state
-    exists, when a parameter has no gradient (Adam skips it), and after loading a state dict."""
+    exists, when a parameter has no gradient (Adam skips it), and after loading a state dict
+    (with its own learning rate)."""
     torch.manual_seed(0)
     nets = [torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2)) for _ in range(2)]
     nets[1].load_state_dict(nets[0].state_dict())
     opts = [torch.optim.Adam(net.parameters(), lr=1e-2, fused=True) for net in nets]
     fast = AdamStep(opts[1])
-    saved = None
     for step in range(8):
         x = torch.randn(16, 4)
         for net in nets:
@@ -165,11 +165,13 @@ def test_adam_step_equals_adam_step_of_torch():
         fast()
         for p, q in zip(nets[0].parameters(), nets[1].parameters()):
             assert torch.equal(p, q)
-        if step == 5:
-            saved = (copy.deepcopy(nets[1].state_dict()), copy.deepcopy(opts[1].state_dict()))
-            nets[1][0].weight.data.fill_(1.0)  # then overwritten by the load below
-            nets[1].load_state_dict(saved[0])
-            opts[1].load_state_dict(saved[1])
+        if step == 5:  # both resume from a checkpoint whose learning rate differs
+            net_state, opt_state = copy.deepcopy(nets[0].state_dict()), copy.deepcopy(opts[0].state_dict())
+            opt_state["param_groups"][0]["lr"] = 3e-3
+            nets[1][0].weight.data.fill_(1.0)  # overwritten by the load below
+            for net, opt in zip(nets, opts):
+                net.load_state_dict(net_state)
+                opt.load_state_dict(copy.deepcopy(opt_state))
             fast.reset()
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):
         s0, s1 = opts[0].state[p], opts[1].state[q]

@@ -24,13 +24,14 @@ class AdamStep:
     device and dtype on every call, which at one seed costs more than the kernel does. Takes
     Adam's own step while the optimiser state is not yet created and whenever a parameter has no
     gradient (Adam skips such parameters). Call :meth:`reset` after ``opt.load_state_dict``,
-    which replaces the state tensors. Bitwise equal to ``opt.step()`` (tested)."""
+    which replaces the state tensors (and the group, so its settings are read on every call).
+    Bitwise equal to ``opt.step()`` (tested)."""
 
     def __init__(self, opt: torch.optim.Adam) -> None:
         group = opt.param_groups[0]
         if len(opt.param_groups) != 1 or not group["fused"] or group["amsgrad"] or group["maximize"]:
             raise ValueError("AdamStep needs one parameter group of fused Adam without amsgrad or maximize")
-        self.opt, self.group = opt, group
+        self.opt = opt
         self.lists: tuple[list[Tensor], list[Tensor], list[Tensor]] | None = None
 
     def reset(self) -> None:
@@ -38,7 +39,8 @@ class AdamStep:
 
     @torch.no_grad()
     def __call__(self) -> None:
-        params = self.group["params"]
+        group = self.opt.param_groups[0]
+        params = group["params"]
         grads = [p.grad for p in params]
         if self.lists is None or any(g is None for g in grads):
             self.opt.step()
@@ -48,11 +50,10 @@ class AdamStep:
                               [s["step"] for s in states])
             return
         exp_avgs, exp_avg_sqs, steps = self.lists
-        g = self.group
         torch._foreach_add_(steps, 1)
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
-                           beta1=g["betas"][0], beta2=g["betas"][1], weight_decay=g["weight_decay"], eps=g["eps"],
-                           maximize=False)
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
+                           beta1=group["betas"][0], beta2=group["betas"][1], weight_decay=group["weight_decay"],
+                           eps=group["eps"], maximize=False)
 
 
 @dataclass
