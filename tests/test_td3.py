@@ -172,7 +172,6 @@ def test_adam_step_equals_adam_step_of_torch():
             for net, opt in zip(nets, opts):
                 net.load_state_dict(net_state)
                 opt.load_state_dict(copy.deepcopy(opt_state))
-            fast.reset()
     for p, q in zip(nets[0].parameters(), nets[1].parameters()):
         s0, s1 = opts[0].state[p], opts[1].state[q]
         assert all(torch.equal(s0[k], s1[k]) for k in ("exp_avg", "exp_avg_sq", "step"))

@@ -23,9 +23,10 @@ class AdamStep:
     calling the fused kernel on tensor lists gathered once. Adam's own step sorts its tensors by
     device and dtype on every call, which at one seed costs more than the kernel does. Takes
     Adam's own step while the optimiser state is not yet created and whenever a parameter has no
-    gradient (Adam skips such parameters). Call :meth:`reset` after ``opt.load_state_dict``,
-    which replaces the state tensors (and the group, so its settings are read on every call).
-    Bitwise equal to ``opt.step()`` (tested)."""
+    gradient (Adam skips such parameters). ``opt.load_state_dict`` replaces the optimiser's state
+    (and its group, so the group's settings are read on every call); the lists are gathered again
+    when the state they came from is no longer the optimiser's. Bitwise equal to ``opt.step()``
+    (tested)."""
 
     def __init__(self, opt: torch.optim.Adam) -> None:
         group = opt.param_groups[0]
@@ -33,21 +34,20 @@ class AdamStep:
             raise ValueError("AdamStep needs one parameter group of fused Adam without amsgrad or maximize")
         self.opt = opt
         self.lists: tuple[list[Tensor], list[Tensor], list[Tensor]] | None = None
-
-    def reset(self) -> None:
-        self.lists = None
+        self.source: dict | None = None  # the optimiser state the lists were gathered from
 
     @torch.no_grad()
     def __call__(self) -> None:
         group = self.opt.param_groups[0]
         params = group["params"]
         grads = [p.grad for p in params]
-        if self.lists is None or any(g is None for g in grads):
+        if self.source is not self.opt.state or any(g is None for g in grads):
             self.opt.step()
             if all(p in self.opt.state for p in params):
                 states = [self.opt.state[p] for p in params]
                 self.lists = ([s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states],
                               [s["step"] for s in states])
+                self.source = self.opt.state
             return
         exp_avgs, exp_avg_sqs, steps = self.lists
         torch._foreach_add_(steps, 1)
@@ -161,6 +161,4 @@ class TD3:
     def load_state_dict(self, state: dict) -> None:
         for name in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
-        self._actor_step.reset()
-        self._critic_step.reset()
         self.updates = int(state["updates"])
