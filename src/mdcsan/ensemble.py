@@ -30,6 +30,33 @@ def uniform_(shape: Sequence[int], bound: float, generators: Sequence[torch.Gene
     return torch.stack([(torch.rand(*shape, generator=g) * 2 - 1) * bound for g in generators])
 
 
+class _ReLU(torch.autograd.Function):
+    """ReLU whose backward multiplies by ``sign(y)`` of its saved output ``y`` (1 where y > 0, else
+    0): the same gradient as ``torch.relu``'s, up to the sign of zeros. ``torch.relu``'s backward
+    reads the mask ``y <= 0``; where nothing else needs ``y`` (the frozen critic in the actor's
+    loss), TorchInductor saves that mask as a bool tensor, and its CPU code stores and loads bool
+    tensors at about 10 ns an element (torch 2.13), several times the layer's matrix product. A
+    float saved tensor keeps both passes vectorised (``benchmarks/relu_mask.py``)."""
+
+    @staticmethod
+    def forward(x: Tensor) -> Tensor:
+        return torch.relu(x)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (y,) = ctx.saved_tensors
+        return grad * torch.sign(y)
+
+
+def relu(x: Tensor) -> Tensor:
+    """``torch.relu(x)`` for any shape, with a backward that TorchInductor keeps in float (:class:`_ReLU`)."""
+    return _ReLU.apply(x)
+
+
 class EnsembleLinear(nn.Module):
     """E independent affine maps, applied with one batched matmul.
 
@@ -63,5 +90,5 @@ class EnsembleMLP(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x, members)
             if i < len(self.layers) - 1:
-                x = torch.relu(x)
+                x = relu(x)
         return x
