@@ -81,10 +81,18 @@ def test_policy_delay_and_polyak():
     m1 = td3.update(batch(1))
     assert "actor_loss" not in m1
     assert all(torch.equal(p, q) for p, q in zip(actor_before, td3.actor.parameters()))
+    critic_target_before = [p.clone() for p in td3.critic_target.parameters()]
     m2 = td3.update(batch(1, seed=1))
     assert "actor_loss" in m2
     for p_t, p0, p in zip(td3.actor_target.parameters(), target_before, td3.actor.parameters()):
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
+    for p_t, p0, p in zip(td3.critic_target.parameters(), critic_target_before, td3.critic.parameters()):
+        torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
+    # the critic, frozen for the actor's loss, trains again at the next update
+    assert all(p.requires_grad for p in td3.critic.parameters())
+    critic_before = [p.clone() for p in td3.critic.parameters()]
+    td3.update(batch(1, seed=2))
+    assert all(not torch.equal(p, q) for p, q in zip(critic_before, td3.critic.parameters()))
 
 
 def test_bf16_mixed_update_tracks_fp32():

@@ -80,6 +80,10 @@ class TD3:
         self.actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr, fused=True)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self._actor_step, self._critic_step = AdamStep(self.actor_opt), AdamStep(self.critic_opt)
+        # gathered once: walking the modules for their parameters costs more than the Polyak kernel
+        self._critic_params = list(critic.parameters())
+        self._polyak_targets = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        self._polyak_sources = [*actor.parameters(), *self._critic_params]
         self.updates = 0
         self._critic_loss, self._actor_loss = self.critic_loss, self.actor_loss
         self._device_type = next(critic.parameters()).device.type
@@ -140,16 +144,17 @@ class TD3:
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
-            self.critic.requires_grad_(False)
+            for p in self._critic_params:  # the actor's loss trains the actor only
+                p.requires_grad_(False)
             actor_loss = self._actor_loss(obs)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.sum().backward()
             self._actor_step()
-            self.critic.requires_grad_(True)
+            for p in self._critic_params:
+                p.requires_grad_(True)
             metrics["actor_loss"] = actor_loss.detach()
             with torch.no_grad():  # Polyak averaging of both targets
-                for net, tgt in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-                    torch._foreach_lerp_(list(tgt.parameters()), list(net.parameters()), cfg.tau)
+                torch._foreach_lerp_(self._polyak_targets, self._polyak_sources, cfg.tau)
         return metrics
 
     def state_dict(self) -> dict:
