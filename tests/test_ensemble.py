@@ -3,18 +3,18 @@ import torch
 from torch._inductor.utils import run_and_get_code
 
 from mdcsan.critics import TwinCritic
-from mdcsan.ensemble import relu
+from mdcsan.ensemble import _ReLU
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
 def test_relu_equals_torch_relu_forward_and_backward(dtype):
-    """The ReLU of every MLP gives torch.relu's output and gradient, at exact zeros too."""
+    """The compiled MLPs' ReLU gives torch.relu's output and gradient, at exact zeros too."""
     g = torch.Generator().manual_seed(0)
     x = torch.randn(3, 50, 7, generator=g).to(dtype)
     x[0, :10] = 0.0
     w = torch.randn(3, 50, 7, generator=g).to(dtype)
     grads = []
-    for fn in (relu, torch.relu):
+    for fn in (_ReLU.apply, torch.relu):
         xi = x.clone().requires_grad_(True)
         y = fn(xi)
         (y * w).sum().backward()

@@ -54,8 +54,10 @@ class _ReLU(torch.autograd.Function):
 
 
 def relu(x: Tensor) -> Tensor:
-    """``torch.relu(x)`` for any shape, with a backward that TorchInductor keeps in float (:class:`_ReLU`)."""
-    return _ReLU.apply(x)
+    """``torch.relu(x)`` for any shape. Under ``torch.compile`` it is :class:`_ReLU`, whose backward
+    TorchInductor keeps in float; eager code keeps ``torch.relu``, whose one-kernel backward is the
+    faster one there (the frozen critic's eager pass: 1.9 against 2.2 ms, five seeds, one thread)."""
+    return _ReLU.apply(x) if torch.compiler.is_compiling() else torch.relu(x)
 
 
 class EnsembleLinear(nn.Module):
