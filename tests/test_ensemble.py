@@ -8,7 +8,7 @@ from mdcsan.ensemble import _ReLU
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
 def test_relu_equals_torch_relu_forward_and_backward(dtype):
-    """The compiled MLPs' ReLU gives torch.relu's output and gradient, at exact zeros too."""
+    """The ReLU that compiled MLPs use gives torch.relu's output and gradient, at exact zeros too."""
     g = torch.Generator().manual_seed(0)
     x = torch.randn(3, 50, 7, generator=g).to(dtype)
     x[0, :10] = 0.0

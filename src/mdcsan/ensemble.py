@@ -33,11 +33,11 @@ def uniform_(shape: Sequence[int], bound: float, generators: Sequence[torch.Gene
 class _ReLU(torch.autograd.Function):
     """ReLU whose backward multiplies by ``sign(y)`` of its saved output ``y`` (1 where y > 0, else
     0): the same gradient as ``torch.relu``'s, up to the sign of zeros (and NaN where an infinite
-    gradient meets y = 0). ``torch.relu``'s backward
-    reads the mask ``y <= 0``; where nothing else needs ``y`` (the frozen critic in the actor's
-    loss), TorchInductor saves that mask as a bool tensor, and its CPU code stores and loads bool
-    tensors at about 10 ns an element (torch 2.13), several times the layer's matrix product. A
-    float saved tensor keeps both passes vectorised (``benchmarks/relu_mask.py``)."""
+    gradient meets y = 0). ``torch.relu``'s backward reads the mask ``y <= 0``; where nothing else
+    needs ``y`` (the frozen critic in the actor's loss), TorchInductor saves that mask as a bool
+    tensor, and its CPU code stores and loads bool tensors at about 10 ns an element (torch 2.13),
+    several times the layer's matrix product. A float saved tensor keeps both passes vectorised
+    (``benchmarks/relu_mask.py``)."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
