@@ -120,12 +120,15 @@ def test_unknown_precision():
         TD3(b.actor, b.critic, b.norm, TD3Config(precision="fp16"))
 
 
-@pytest.mark.parametrize("name", ["mdc-san", "dan"])
-def test_compiled_update_equals_plain(name):
-    """The compiled update (both losses, forward and backward, through TorchInductor) moves every
-    parameter, target and optimiser state exactly as the plain update does (float64, 1e-10)."""
+@pytest.mark.parametrize("name, neuron", [("mdc-san", "dn"), ("mdc-san", "dn-learnable"), ("lif-san", "lif"),
+                                          ("dan", None)])
+def test_compiled_update_equals_plain(name, neuron):
+    """The compiled update (the gradients of both losses as torch.func graphs through TorchInductor)
+    moves every parameter, target and optimiser state exactly as the plain update does (float64,
+    1e-10), for every neuron chain."""
     seeds = (0, 1)
-    options = {"hidden_sizes": (16,), "timesteps": 3, "pop_size": 3, "out_pop_size": 4} if name == "mdc-san" else {}
+    options = {"hidden_sizes": (16,), "timesteps": 3, "pop_size": 3, "out_pop_size": 4, "neuron": neuron} \
+        if neuron else {}
     runs = []
     for compiled in (False, True):
         actor = make_actor(name, 5, 2, seeds=seeds, **options).double()

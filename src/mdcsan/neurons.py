@@ -209,19 +209,29 @@ class _DNChain(torch.autograd.Function):
     """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd,
     keeping only V of every step (and U for a learnable theta). Backward: the reverse-time adjoint recursion of Algorithm 1
     lines 7-14 with the pseudo-gradient ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand,
-    so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step)."""
+    so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step).
+
+    Forward returns ``(spikes, V of every step, U of every step or None)``, the last two only for
+    the backward pass (non-differentiable): saving them in ``setup_context`` rather than in
+    ``forward`` is what lets ``torch.func`` transform the chain (:meth:`TD3.compile`)."""
 
     @staticmethod
-    def forward(ctx, syn, theta_t, neuron, timesteps, constant):
+    def forward(syn, theta_t, neuron, timesteps, constant):
         spikes, states = _chain(neuron, syn, timesteps, constant)
         # U enters the backward pass only through the gradients of a learnable theta
         u_all = torch.stack([s.u for s in states], dim=1) if theta_t is not None else None
-        ctx.save_for_backward(torch.stack([s.v for s in states], dim=1), u_all, theta_t)
-        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return spikes
+        return spikes, torch.stack([s.v for s in states], dim=1), u_all
 
     @staticmethod
-    def backward(ctx, grad_out):
+    def setup_context(ctx, inputs, output):
+        _, theta_t, neuron, timesteps, constant = inputs
+        _, v_all, u_all = output
+        ctx.mark_non_differentiable(*(x for x in (v_all, u_all) if x is not None))
+        ctx.save_for_backward(v_all, u_all, theta_t)
+        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
+
+    @staticmethod
+    def backward(ctx, grad_out, _grad_v, _grad_u):
         v_all, u_all, theta_t = ctx.saved_tensors
         neuron, constant = ctx.neuron, ctx.constant
         tv, tu, tr, ts = neuron.thetas() if theta_t is None else theta_t
@@ -259,18 +269,24 @@ class _DNChain(torch.autograd.Function):
 
 
 class _LIFChain(torch.autograd.Function):
-    """T steps of :func:`lif_step` from zero state, keeping only V; backward by the hand-derived
-    reverse-time recursion (see :class:`_DNChain`)."""
+    """T steps of :func:`lif_step` from zero state, returning the spikes and V of every step (for
+    the backward pass only); backward by the hand-derived reverse-time recursion (see
+    :class:`_DNChain`)."""
 
     @staticmethod
-    def forward(ctx, syn, neuron, timesteps, constant):
+    def forward(syn, neuron, timesteps, constant):
         spikes, states = _chain(neuron, syn, timesteps, constant)
-        ctx.save_for_backward(torch.stack([s.v for s in states], dim=1))
-        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
-        return spikes
+        return spikes, torch.stack([s.v for s in states], dim=1)
 
     @staticmethod
-    def backward(ctx, grad_out):
+    def setup_context(ctx, inputs, output):
+        _, neuron, timesteps, constant = inputs
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(output[1])
+        ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
+
+    @staticmethod
+    def backward(ctx, grad_out, _grad_v):
         (v_all,) = ctx.saved_tensors
         n = ctx.neuron
         th, win, dc, dv = n.threshold, n.window, n.current_decay, n.voltage_decay
@@ -294,9 +310,9 @@ def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: boo
     V of each step (and U for learnable DNs): the same spikes, the same gradients (tested), a
     fraction of the memory traffic. The training path of the spiking actors."""
     if neuron.kind == "lif":
-        return _LIFChain.apply(syn, neuron, timesteps, constant)
+        return _LIFChain.apply(syn, neuron, timesteps, constant)[0]
     theta = neuron.thetas()
-    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)
+    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)[0]
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

@@ -7,7 +7,9 @@ seed's data, and Adam (elementwise) keeps the seeds independent (DESIGN.md secti
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -16,6 +18,11 @@ from .replay import RunningNorm
 
 
 PRECISIONS = ("fp32", "bf16-mixed")
+
+
+def _set_grads(params: list[Tensor], grads: tuple[Tensor, ...]) -> None:
+    for p, g in zip(params, grads):
+        p.grad = g
 
 
 class AdamStep:
@@ -56,6 +63,65 @@ class AdamStep:
                            eps=group["eps"], maximize=False)
 
 
+Gradients = Callable[..., tuple[tuple[Tensor, ...], Any]]
+
+
+def _summed(out: Tensor | tuple[Tensor, ...]) -> Tensor:
+    """The scalar a loss function's output is differentiated as: its per-seed losses ``[E]``
+    (the output, or its first element) summed."""
+    return (out[0] if isinstance(out, tuple) else out).sum()
+
+
+def autograd_gradients(loss: Callable[..., Any]) -> Gradients:
+    """``grads(params, *args) -> (gradients, loss(*args))``: the gradients of the summed per-seed
+    losses with respect to ``params`` (a list of tensors), by ``torch.autograd.grad``. The plain
+    path; :func:`func_gradients` computes the same."""
+
+    def grads(params: list[Tensor], *args: Any) -> tuple[tuple[Tensor, ...], Any]:
+        out = loss(*args)
+        return torch.autograd.grad(_summed(out), params), out
+
+    return grads
+
+
+class _Bound(nn.Module):
+    """``fn`` as the forward pass of a module holding ``module``, so that
+    ``torch.func.functional_call`` can put other tensors in place of ``module``'s parameters
+    while any function of it runs."""
+
+    def __init__(self, module: nn.Module, fn: Callable[..., Any]) -> None:
+        super().__init__()
+        self.module, self.fn = module, fn
+
+    def forward(self, *args: Any) -> Any:
+        return self.fn(*args)
+
+
+def func_gradients(module: nn.Module, loss: Callable[..., Any]) -> Gradients:
+    """:func:`autograd_gradients` for ``params = list(module.parameters())``, written as one
+    function of tensors with ``torch.func.grad_and_value``. Called under ``torch.no_grad()`` and
+    compiled, forward and backward pass become one inference graph: no autograd graph is built, no
+    backward pass is called, and TorchInductor fuses across the two (10-15% of a one-seed update,
+    DESIGN.md section 5). Only ``params`` are differentiated; other parameters the loss reads (the
+    critic's, in the actor's loss) are constants, as they are to :func:`autograd_gradients`."""
+    names = [name for name, _ in module.named_parameters()]
+    bound = _Bound(module, loss)
+
+    def grads(params: list[Tensor], *args: Any) -> tuple[tuple[Tensor, ...], Any]:
+        def summed(params: list[Tensor]) -> tuple[Tensor, Any]:
+            out = torch.func.functional_call(bound, {f"module.{n}": p for n, p in zip(names, params)}, args)
+            return _summed(out), out
+
+        g, (_, out) = torch.func.grad_and_value(summed, has_aux=True)(params)
+        return tuple(g), out
+
+    # a code object of its own for each loss: Dynamo keeps compiled graphs per code object, and two
+    # losses sharing one would check each other's guards on every call
+    name = f"{getattr(loss, '__name__', 'loss')}_gradients"
+    grads.__code__ = grads.__code__.replace(co_name=name, co_qualname=name)
+    return grads
+
+
 @dataclass
 class TD3Config:
     gamma: float = 0.99
@@ -81,11 +147,12 @@ class TD3:
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self._actor_step, self._critic_step = AdamStep(self.actor_opt), AdamStep(self.critic_opt)
         # gathered once: walking the modules for their parameters costs more than the Polyak kernel
-        self._critic_params = list(critic.parameters())
+        self._critic_params, self._actor_params = list(critic.parameters()), list(actor.parameters())
         self._polyak_targets = [*self.actor_target.parameters(), *self.critic_target.parameters()]
-        self._polyak_sources = [*actor.parameters(), *self._critic_params]
+        self._polyak_sources = [*self._actor_params, *self._critic_params]
         self.updates = 0
-        self._critic_loss, self._actor_loss = self.critic_loss, self.actor_loss
+        self._critic_grads = autograd_gradients(self.critic_loss)
+        self._actor_grads = autograd_gradients(self.actor_loss)
         self._device_type = next(critic.parameters()).device.type
         if config.precision not in PRECISIONS:
             raise ValueError(f"unknown precision {config.precision!r}; allowed: {', '.join(PRECISIONS)}")
@@ -95,13 +162,15 @@ class TD3:
         return torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
 
     def compile(self) -> "TD3":
-        """Compile both losses, forward and backward, with TorchInductor (static shapes): the
-        target, the actor's neuron chains and the critic's layers fuse into a few loops per pass.
-        Same results as the plain update (tested); the first update compiles (seconds with a warm
-        cache, minutes cold)."""
+        """Compile the gradients of both losses with TorchInductor (static shapes), each as one graph
+        of forward and backward pass (:func:`func_gradients`): the target, the actor's neuron
+        chains and the critic's layers fuse into a few loops. Same results as the plain update
+        (tested); the first update compiles (seconds with a warm cache, minutes cold)."""
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-        self._critic_loss = torch.compile(self.critic_loss, dynamic=False)
-        self._actor_loss = torch.compile(self.actor_loss, dynamic=False)
+        self._critic_grads = torch.no_grad()(
+            torch.compile(func_gradients(self.critic, self.critic_loss), dynamic=False))
+        self._actor_grads = torch.no_grad()(
+            torch.compile(func_gradients(self.actor, self.actor_loss), dynamic=False))
         return self
 
     def critic_loss(self, obs: Tensor, next_obs: Tensor, act: Tensor, rew: Tensor, term: Tensor,
@@ -136,22 +205,18 @@ class TD3:
         obs, next_obs = self.norm.normalize(batch["obs"]), self.norm.normalize(batch["next_obs"])
         act = batch["act"]
         noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-        critic_loss, q1 = self._critic_loss(obs, next_obs, act, batch["rew"], batch["term"], noise)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()
+        grads, (critic_loss, q1) = self._critic_grads(self._critic_params, obs, next_obs, act, batch["rew"],
+                                                      batch["term"], noise)
+        _set_grads(self._critic_params, grads)
         self._critic_step()
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.mean(dim=1)}
 
         self.updates += 1
         if self.updates % cfg.policy_delay == 0:
-            for p in self._critic_params:  # the actor's loss trains the actor only
-                p.requires_grad_(False)
-            actor_loss = self._actor_loss(obs)
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.sum().backward()
+            # the actor's loss trains the actor only: the critic's parameters are not differentiated
+            grads, actor_loss = self._actor_grads(self._actor_params, obs)
+            _set_grads(self._actor_params, grads)
             self._actor_step()
-            for p in self._critic_params:
-                p.requires_grad_(True)
             metrics["actor_loss"] = actor_loss.detach()
             with torch.no_grad():  # Polyak averaging of both targets
                 torch._foreach_lerp_(self._polyak_targets, self._polyak_sources, cfg.tau)
