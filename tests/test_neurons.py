@@ -75,6 +75,14 @@ def test_spike_pseudo_gradient_rectangular():
     np.testing.assert_array_equal(v.grad.numpy(), [1, 1, 0, 0, 1])
 
 
+def test_spike_without_surrogate_same_spikes_no_gradient():
+    """The hand-derived chains fire through ``surrogate=False``: the same spikes, no autograd path."""
+    v = torch.linspace(-1, 2, 301, requires_grad=True)
+    o = spike(v, 0.5, 0.5, surrogate=False)
+    assert torch.equal(o, spike(v).detach()) and 0 < o.mean() < 1
+    assert not o.requires_grad
+
+
 def test_spike_threshold_and_window_configurable():
     v = torch.tensor([1.0, 1.15, 1.3], requires_grad=True)
     o = spike(v, threshold=1.1, window=0.1)

@@ -29,14 +29,17 @@ LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
 NEURON_KINDS = ("dn", "lif", "dn-learnable")
 
 
-def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5) -> Tensor:
+def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5, surrogate: bool = True) -> Tensor:
     """Spikes ``O = (v > threshold)`` as floats, whose gradient is the paper's rectangular
     pseudo-gradient (Eq. 11): ``dO/dV = 1 if |v - threshold| < window else 0``.
 
     Written as ``H(v - th) + z(v) * (v - sg(v))``, with ``sg`` stop-gradient: the second term is
     exactly zero in the forward pass and carries ``z(v)`` backward. Plain tensor operations, so
-    TorchInductor can fuse it into the neuron chain.
+    TorchInductor can fuse it into the neuron chain. ``surrogate=False`` drops the second term
+    (the same spikes, no gradient): for the neuron chains whose backward pass is derived by hand.
     """
+    if not surrogate:
+        return (v > threshold).to(v.dtype)
     inside = ((v - threshold).abs() < window).to(v.dtype)
     return (v > threshold).to(v.dtype) + inside * (v - v.detach())
 
@@ -61,14 +64,15 @@ def lif_step(
     voltage_decay: float = 0.75,
     threshold: float = 0.5,
     window: float = 0.5,
+    surrogate: bool = True,
 ) -> tuple[Tensor, LIFState]:
     """One LIF timestep (PopSAN): charge, leak with reset, fire.
 
-    ``C = d_c C + x``; ``V = d_v V (1 - O) + C``; ``O = V > V_th``.
+    ``C = d_c C + x``; ``V = d_v V (1 - O) + C``; ``O = V > V_th``. ``surrogate``: as in :func:`spike`.
     """
     c = current_decay * state.current + x
     v = voltage_decay * state.v * (1.0 - state.spikes) + c
-    o = spike(v, threshold, window)
+    o = spike(v, threshold, window, surrogate)
     return o, LIFState(c, v, o)
 
 
@@ -79,11 +83,13 @@ def dn_step(
     current_decay: float = 0.5,
     threshold: float = 0.5,
     window: float = 0.5,
+    surrogate: bool = True,
 ) -> tuple[Tensor, DNState]:
     """One timestep of the 2nd-order dynamic neuron, Algorithm 1 lines 7-14 in order.
 
     ``theta`` is the 4-tuple (theta_v, theta_u, theta_r, theta_s), or a tensor of shape
     ``[4, ...]`` whose trailing shape broadcasts against ``x`` (one theta per neuron).
+    ``surrogate``: as in :func:`spike`.
     """
     theta_v, theta_u, theta_r, theta_s = theta[0], theta[1], theta[2], theta[3]
     o_prev = state.spikes
@@ -94,7 +100,7 @@ def dn_step(
     du = theta_v * v - theta_u * u  # U_delta = theta_v V - theta_u U   (Eq. 8)
     v = v + dv
     u = u + du
-    o = spike(v, threshold, window)  # O_t = V_t > V_th
+    o = spike(v, threshold, window, surrogate)  # O_t = V_t > V_th
     return o, DNState(c, v, u, o)
 
 
@@ -118,8 +124,8 @@ class LIF(nn.Module):
         z = torch.zeros_like(like)
         return LIFState(z, z, z)
 
-    def step(self, x: Tensor, state: LIFState) -> tuple[Tensor, LIFState]:
-        return lif_step(x, state, self.current_decay, self.voltage_decay, self.threshold, self.window)
+    def step(self, x: Tensor, state: LIFState, surrogate: bool = True) -> tuple[Tensor, LIFState]:
+        return lif_step(x, state, self.current_decay, self.voltage_decay, self.threshold, self.window, surrogate)
 
 
 class DN(nn.Module):
@@ -147,8 +153,8 @@ class DN(nn.Module):
     def thetas(self) -> Tensor | tuple[float, ...]:
         return self.theta
 
-    def step(self, x: Tensor, state: DNState) -> tuple[Tensor, DNState]:
-        return dn_step(x, state, self.thetas(), self.current_decay, self.threshold, self.window)
+    def step(self, x: Tensor, state: DNState, surrogate: bool = True) -> tuple[Tensor, DNState]:
+        return dn_step(x, state, self.thetas(), self.current_decay, self.threshold, self.window, surrogate)
 
 
 class LearnableDN(DN):
@@ -188,12 +194,14 @@ def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) ->
     return _chain(neuron, syn, timesteps, constant)[0]
 
 
-def _chain(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> tuple[Tensor, list]:
-    """:func:`run_layer`'s spikes ``[E, T, B, n]`` and the neuron state after every step."""
+def _chain(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
+           surrogate: bool = True) -> tuple[Tensor, list]:
+    """:func:`run_layer`'s spikes ``[E, T, B, n]`` and the neuron state after every step
+    (``surrogate``: as in :func:`spike`)."""
     state = neuron.initial_state(syn if constant else syn[:, 0])
     out, states = [], []
     for t in range(timesteps):
-        o, state = neuron.step(syn if constant else syn[:, t], state)
+        o, state = neuron.step(syn if constant else syn[:, t], state, surrogate)
         out.append(o)
         states.append(state)
     return torch.stack(out, dim=1), states
@@ -217,7 +225,7 @@ class _DNChain(torch.autograd.Function):
 
     @staticmethod
     def forward(syn, theta_t, neuron, timesteps, constant):
-        spikes, states = _chain(neuron, syn, timesteps, constant)
+        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False)
         # U enters the backward pass only through the gradients of a learnable theta
         u_all = torch.stack([s.u for s in states], dim=1) if theta_t is not None else None
         return spikes, torch.stack([s.v for s in states], dim=1), u_all
@@ -275,7 +283,7 @@ class _LIFChain(torch.autograd.Function):
 
     @staticmethod
     def forward(syn, neuron, timesteps, constant):
-        spikes, states = _chain(neuron, syn, timesteps, constant)
+        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False)
         return spikes, torch.stack([s.v for s in states], dim=1)
 
     @staticmethod
