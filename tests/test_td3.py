@@ -88,7 +88,8 @@ def test_policy_delay_and_polyak():
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
     for p_t, p0, p in zip(td3.critic_target.parameters(), critic_target_before, td3.critic.parameters()):
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
-    # the critic, frozen for the actor's loss, trains again at the next update
+    # the actor's loss does not differentiate the critic's parameters and leaves them trainable:
+    # the critic trains at the next update
     assert all(p.requires_grad for p in td3.critic.parameters())
     critic_before = [p.clone() for p in td3.critic.parameters()]
     td3.update(batch(1, seed=2))

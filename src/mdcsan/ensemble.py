@@ -34,10 +34,10 @@ class _ReLU(torch.autograd.Function):
     """ReLU whose backward multiplies by ``sign(y)`` of its saved output ``y`` (1 where y > 0, else
     0): the same gradient as ``torch.relu``'s, up to the sign of zeros (and NaN where an infinite
     gradient meets y = 0). ``torch.relu``'s backward reads the mask ``y <= 0``; where nothing else
-    needs ``y`` (the frozen critic in the actor's loss), TorchInductor saves that mask as a bool
-    tensor, and its CPU code stores and loads bool tensors at about 10 ns an element (torch 2.13),
-    several times the layer's matrix product. A float saved tensor keeps both passes vectorised
-    (``benchmarks/relu_mask.py``)."""
+    needs ``y`` (the critic in the actor's loss, whose weights are not trained there), TorchInductor
+    saves that mask as a bool tensor, and its CPU code stores and loads bool tensors at about 10 ns
+    an element (torch 2.13), several times the layer's matrix product. A float saved tensor keeps
+    both passes vectorised (``benchmarks/relu_mask.py``)."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
@@ -56,7 +56,8 @@ class _ReLU(torch.autograd.Function):
 def relu(x: Tensor) -> Tensor:
     """``torch.relu(x)`` for any shape. Under ``torch.compile`` it is :class:`_ReLU`, whose backward
     TorchInductor keeps in float; eager code keeps ``torch.relu``, whose one-kernel backward is the
-    faster one there (the frozen critic's eager pass: 1.9 against 2.2 ms, five seeds, one thread)."""
+    faster one there (the critic's eager pass in the actor's loss: 1.9 against 2.2 ms, five seeds,
+    one thread)."""
     return _ReLU.apply(x) if torch.compiler.is_compiling() else torch.relu(x)
 
 

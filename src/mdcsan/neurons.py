@@ -214,10 +214,11 @@ def _input_grad(grads: list[Tensor], constant: bool) -> Tensor:
 
 
 class _DNChain(torch.autograd.Function):
-    """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd,
-    keeping only V of every step (and U for a learnable theta). Backward: the reverse-time adjoint recursion of Algorithm 1
-    lines 7-14 with the pseudo-gradient ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand,
-    so that nothing else is stored or re-read (the autograd version saves a dozen tensors per step).
+    """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd
+    (and without the surrogate term), keeping only V of every step (and U for a learnable theta).
+    Backward: the reverse-time adjoint recursion of Algorithm 1 lines 7-14 with the pseudo-gradient
+    ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand, so that nothing else is stored or
+    re-read (the autograd version saves a dozen tensors per step).
 
     Forward returns ``(spikes, V of every step, U of every step or None)``, the last two only for
     the backward pass (non-differentiable): saving them in ``setup_context`` rather than in
