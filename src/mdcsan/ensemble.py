@@ -75,9 +75,22 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(uniform_((in_features, out_features), bound, generators))
         self.bias = nn.Parameter(uniform_((1, out_features), bound, generators))
 
+    #: Under bf16 autocast, products of fewer multiply-adds (e * B * in * out) than this stay in
+    #: fp32: oneDNN's bf16 call costs about 35 us more than its fp32 one on the 2-core AMX machine
+    #: whatever the size, more than bf16 saves below about 3 million
+    #: (``benchmarks/bf16_small_matmul.py``).
+    #: The products of the backward pass have the forward's size and follow its precision.
+    bf16_min_macs: int = 3 * 2**20
+
     def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:
         """``x [e, B, in]`` -> ``[e, B, out]`` with the members selected by ``members``."""
-        return torch.baddbmm(self.bias[members], x, self.weight[members])
+        bias, weight = self.bias[members], self.weight[members]
+        device = x.device.type
+        macs = x.shape[0] * x.shape[1] * weight.shape[1] * weight.shape[2]
+        if torch.is_autocast_enabled(device) and macs < self.bf16_min_macs:
+            with torch.autocast(device, enabled=False):
+                return torch.baddbmm(bias, x.float(), weight)
+        return torch.baddbmm(bias, x, weight)
 
 
 class EnsembleMLP(nn.Module):

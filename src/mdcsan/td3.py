@@ -131,8 +131,9 @@ class TD3Config:
     policy_delay: int = 2
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
-    #: "fp32", or "bf16-mixed": matrix products in bfloat16 under autocast; weights, optimiser
-    #: state, neuron state and losses stay float32
+    #: "fp32", or "bf16-mixed": matrix products in bfloat16 under autocast, but for those too small
+    #: to gain (``EnsembleLinear.bf16_min_macs``); weights, optimiser state, neuron state and losses
+    #: stay float32
     precision: str = "fp32"
 
 
