@@ -49,7 +49,7 @@ def test_bf16_autocast_keeps_small_products_in_fp32():
     """Under bf16 autocast a layer's product (forward and backward) runs in bf16 from
     ``bf16_min_macs`` multiply-adds up, and in fp32 below, where oneDNN's bf16 call is the slower:
     the small layer gives the fp32 layer's output and gradients exactly, from fp32 or bf16 input,
-    eager and compiled; the large one rounds through bf16."""
+    eager and compiled; the large one is the bf16 product plus the fp32 bias."""
     gens = seed_generators((0, 1), "test")
     small, large = EnsembleLinear(14, 256, gens), EnsembleLinear(256, 256, gens)
     assert 2 * 100 * 14 * 256 < EnsembleLinear.bf16_min_macs <= 2 * 100 * 256 * 256
@@ -63,11 +63,12 @@ def test_bf16_autocast_keeps_small_products_in_fp32():
     (w_grad_ref,) = torch.autograd.grad(y_ref.sum(), small.weight)
     for fn in (under_autocast, torch.compile(under_autocast, dynamic=False)):
         y = fn(small, x)
-        assert y.dtype == torch.float32 and torch.equal(y, y_ref)
+        assert torch.equal(y, y_ref)
         (w_grad,) = torch.autograd.grad(y.sum(), small.weight)
         torch.testing.assert_close(w_grad, w_grad_ref, rtol=1e-6, atol=1e-5)
     x16 = x.bfloat16()
     assert torch.equal(under_autocast(small, x16), small(x16.float()))
     y = under_autocast(large, h)
-    assert y.dtype == torch.bfloat16 and not torch.equal(y.float(), large(h))
-    torch.testing.assert_close(y.float(), large(h), rtol=0.05, atol=0.05)
+    assert not torch.equal(y, large(h))
+    torch.testing.assert_close(y, large(h), rtol=0.05, atol=0.05)
+    torch.testing.assert_close(y, torch.bmm(h.bfloat16(), large.weight.bfloat16()).float() + large.bias)

@@ -83,14 +83,19 @@ class EnsembleLinear(nn.Module):
     bf16_min_macs: int = 3 * 2**20
 
     def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:
-        """``x [e, B, in]`` -> ``[e, B, out]`` with the members selected by ``members``."""
+        """``x [e, B, in]`` -> ``[e, B, out]`` with the members selected by ``members``.
+
+        ``bmm`` then ``+ bias``, not ``baddbmm``: ``baddbmm`` first copies the broadcast bias into
+        its output, a pass over ``[e, B, out]`` that TorchInductor cannot fuse, while the addition
+        fuses into the next elementwise loop (ReLU, a neuron chain, a cast). Under bf16 autocast
+        the bias is added to the bf16 product in fp32, so the output is fp32."""
         bias, weight = self.bias[members], self.weight[members]
         device = x.device.type
         macs = x.shape[0] * x.shape[1] * weight.shape[1] * weight.shape[2]
         if torch.is_autocast_enabled(device) and macs < self.bf16_min_macs:
             with torch.autocast(device, enabled=False):
-                return torch.baddbmm(bias, x.float(), weight)
-        return torch.baddbmm(bias, x, weight)
+                return torch.bmm(x.float(), weight) + bias
+        return torch.bmm(x, weight) + bias
 
 
 class EnsembleMLP(nn.Module):
