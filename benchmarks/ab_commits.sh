@@ -14,7 +14,8 @@ echo "# old = $(git rev-parse --short "$old"), new = working tree at $(git rev-p
 for ((r = 1; r <= rounds; r++)); do
   for cfg in "--actor mdc-san --seeds 10 --processes 2 --precision bf16-mixed" \
              "--actor dan --seeds 10 --processes 2 --precision bf16-mixed" \
-             "--actor mdc-san --seeds 1 --threads 2"; do
+             "--actor mdc-san --seeds 1 --threads 2" \
+             "--actor mdc-san --seeds 1 --threads 2 --precision bf16-mixed"; do
     for v in old new; do
       src=$PWD/src; [ "$v" = old ] && src=$tree/src
       PYTHONPATH=$src python -m mdcsan.cli bench --env Hopper-v5 --steps 1000 --warmup 300 --json $cfg 2>/dev/null \
