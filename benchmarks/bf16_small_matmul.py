@@ -2,7 +2,7 @@
 ``bf16-mixed`` size rule (``EnsembleLinear.bf16_min_macs``) picks.
 
 For each layer shape of Hopper-v5 (batch 100, T = 5) at the member counts the targets use, it times
-a layer's three products (forward ``baddbmm``, and the backward's weight and input gradients) in
+a layer's three products (forward, and the backward's weight and input gradients, each a ``bmm``) in
 fp32 and in bf16, eager, and prints microseconds per call. On the 2-core AMX machine a bf16 call
 costs about 35 us more than its fp32 one whatever its size, so below about 3 million multiply-adds fp32
 is the faster.
@@ -49,8 +49,8 @@ def _time_us(fn, reps: int) -> float:
 def layer_us(e: int, m: int, k: int, n: int, dtype: torch.dtype, reps: int) -> float:
     """Microseconds for one layer's forward product and its two backward products."""
     x, w = torch.randn(e, m, k, dtype=dtype), torch.randn(e, k, n, dtype=dtype)
-    b, g = torch.randn(e, 1, n, dtype=dtype), torch.randn(e, m, n, dtype=dtype)
-    return (_time_us(lambda: torch.baddbmm(b, x, w), reps) + _time_us(lambda: torch.bmm(x.transpose(1, 2), g), reps)
+    g = torch.randn(e, m, n, dtype=dtype)
+    return (_time_us(lambda: torch.bmm(x, w), reps) + _time_us(lambda: torch.bmm(x.transpose(1, 2), g), reps)
             + _time_us(lambda: torch.bmm(g, w.transpose(1, 2)), reps))
 
 
