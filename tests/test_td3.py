@@ -98,7 +98,7 @@ def test_policy_delay_and_polyak():
 
 def test_bf16_mixed_update_tracks_fp32():
     """bf16 matrix products with fp32 weights, optimiser and neuron state: the first update's
-    losses agree with fp32's to bf16 accuracy, and parameters stay fp32."""
+    losses agree with fp32's to bf16 accuracy, and parameters and losses stay fp32."""
     from mdcsan.td3 import TD3Config
 
     results = []
@@ -108,6 +108,7 @@ def test_bf16_mixed_update_tracks_fp32():
         torch.manual_seed(0)
         results.append(td3.update(batch(2, b=64)))
         assert all(p.dtype == torch.float32 for p in td3.actor.parameters())
+    assert all(v.dtype == torch.float32 for v in results[1].values())  # layers add an fp32 bias
     torch.testing.assert_close(results[1]["critic_loss"], results[0]["critic_loss"], rtol=0.05, atol=1e-3)
     torch.testing.assert_close(results[1]["actor_loss"], results[0]["actor_loss"], rtol=0.05, atol=1e-2)
 

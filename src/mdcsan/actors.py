@@ -170,20 +170,20 @@ class SpikingActor(Actor):
         t = self.timesteps
         a = self.stimulation(obs)
         stats: dict[str, Tensor] = {}
-        # synaptic inputs come back in the matmul precision (bf16 under autocast); neuron state
-        # stays in the observation's precision
+        # the layers add their bias in the parameters' precision after the product, so synaptic
+        # inputs and neuron state stay in it under bf16 autocast too
         if self.coding == "pop":
-            syn, constant = self.layers[0](a).to(obs.dtype), True
+            syn, constant = self.layers[0](a), True
         else:
             spikes = spike_trains(a, self.coding, t, self.det_threshold, generator)
             stats["input"] = spikes.detach().mean(dim=(1, 3))
-            syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
+            syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
             constant = False
         for i, neuron in enumerate(self.neurons):
             spikes = run_layer_fast(neuron, syn, t, constant)
             stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
-                syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1).to(obs.dtype)
+                syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
                 constant = False
         fr = spikes.mean(dim=1)  # firing rate over T: [E, B, M * J_out]
         return self.act_limit * torch.tanh(self.decoder(fr)), stats

@@ -185,16 +185,16 @@ class TD3:
             next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
             tq1, tq2 = self.critic_target(next_obs, next_act)
             # clipped double-Q target; termination ends bootstrapping, truncation does not
-            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2).to(obs.dtype)
+            target = rew + cfg.gamma * (1.0 - term) * torch.minimum(tq1, tq2)
         with self.autocast():
-            q1, q2 = (q.to(obs.dtype) for q in self.critic(obs, act))
+            q1, q2 = self.critic(obs, act)
         loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)
         return loss, q1.detach()
 
     def actor_loss(self, obs: Tensor) -> Tensor:
         """Per-seed actor losses ``-mean Q1(s, pi(s))``, ``[E]``, on normalised observations ``[E, B, obs_dim]``."""
         with self.autocast():
-            return -self.critic.q1(obs, self.actor(obs)).to(obs.dtype).mean(dim=1)
+            return -self.critic.q1(obs, self.actor(obs)).mean(dim=1)
 
     def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """One gradient step on a batch per seed (raw observations ``[E, B, obs_dim]``).

@@ -670,8 +670,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-every", type=int, help=f"steps between progress.csv rows (default {d.log_every})")
     p.add_argument("--device", help="cpu or cuda (default cpu)")
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
-    p.add_argument("--precision", help="fp32, or bf16-mixed: the update's larger matrix products in bf16, fp32 weights, "
-                   "optimiser and neuron state (default fp32)")
+    p.add_argument("--precision", help="fp32, or bf16-mixed: the update's larger matrix products in bf16, "
+                   "fp32 weights, optimiser and neuron state (default fp32)")
     p.add_argument("--fused", action=argparse.BooleanOptionalAction,
                    help=f"compile the TD3 update and the spiking neurons' timesteps (same results up to float "
                    f"rounding, faster, minutes of compilation on first use; default: on for runs of at least "
