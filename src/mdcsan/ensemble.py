@@ -94,7 +94,7 @@ class EnsembleLinear(nn.Module):
         macs = x.shape[0] * x.shape[1] * weight.shape[1] * weight.shape[2]
         if torch.is_autocast_enabled(device) and macs < self.bf16_min_macs:
             with torch.autocast(device, enabled=False):
-                return torch.bmm(x.float(), weight) + bias
+                return torch.bmm(x.to(weight.dtype), weight) + bias
         return torch.bmm(x, weight) + bias
 
 

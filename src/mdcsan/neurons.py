@@ -38,10 +38,11 @@ def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5, surrogate: boo
     TorchInductor can fuse it into the neuron chain. ``surrogate=False`` drops the second term
     (the same spikes, no gradient): for the neuron chains whose backward pass is derived by hand.
     """
+    o = (v > threshold).to(v.dtype)
     if not surrogate:
-        return (v > threshold).to(v.dtype)
+        return o
     inside = ((v - threshold).abs() < window).to(v.dtype)
-    return (v > threshold).to(v.dtype) + inside * (v - v.detach())
+    return o + inside * (v - v.detach())
 
 
 class LIFState(NamedTuple):
