@@ -80,7 +80,7 @@ def test_table_one_numbers_by_hand(runs, tmp_path):
 
     md = written["table_md"].read_text()
     assert "| Hopper-v5 | mdc-san | **550.0** | 30000 (2/3) | 466.7 [" in md
-    assert "| Hopper-v5 | dan | 70.0 | 20000 (2/2) | 70.0 [60.0, 80.0] | 2 | 20000 |" in md
+    assert "| Hopper-v5 | dan | 70.0 | 20000 (2/2) | 70.0 [60.0, 80.0] | 70.0 [60.0, 80.0] | 2 | 20000 |" in md
     assert "| 10000–30000 |" in md
 
 
@@ -158,3 +158,35 @@ def test_cli_plumbing(runs, tmp_path, capsys):
         parser.parse_args(["report", str(runs[0])])  # --out is required
     with pytest.raises(SystemExit):
         parser.parse_args(["report", "--out", str(out)])  # at least one RUN_DIR
+
+
+def test_conventions_make_configurations_and_the_mean_after_the_random_phase(tmp_path):
+    """Runs that differ in a training convention (here the observation normalisation) are separate
+    configurations; an unknown actor (Stable-Baselines3's TD3) is one of its own. The mean after
+    the random phase averages each seed's evaluations after its run's start steps."""
+    clip = write_run(tmp_path / "clip", "Hopper-v5", "dan", [0, 1],
+                     [(0, 10000, "5"), (0, 20000, "100"), (0, 30000, "300"), (1, 10000, "9"), (1, 20000, "50")])
+    none = write_run(tmp_path / "none", "Hopper-v5", "dan", [0], [(0, 10000, "7"), (0, 20000, "40")])
+    sb3 = write_run(tmp_path / "sb3", "Hopper-v5", "sb3-td3", [0], [(0, 5000, "1"), (0, 10000, "20")])
+    for path, extra in ((clip, {"start_steps": 10000}), (none, {"start_steps": 10000, "obs_norm": "none"}),
+                        (sb3, {"start_steps": 5000})):
+        config = json.loads((path / "config.json").read_text())
+        (path / "config.json").write_text(json.dumps({**config, **extra}))
+    table = read_table(make_report([clip, none, sb3], tmp_path / "out")["table_csv"])
+    assert set(table) == {("Hopper-v5", "dan"), ("Hopper-v5", "dan (obs_norm=none)"), ("Hopper-v5", "sb3-td3")}
+    # seed 0: (100 + 300) / 2 = 200, seed 1: 50 -> IQM of two values is their mean, 125
+    dan = table[("Hopper-v5", "dan")]
+    assert float(dan["after_start_iqm"]) == 125.0
+    assert (float(dan["after_start_ci_low"]), float(dan["after_start_ci_high"])) == (50.0, 200.0)
+    assert float(table[("Hopper-v5", "dan (obs_norm=none)")]["after_start_iqm"]) == 40.0
+    assert float(table[("Hopper-v5", "sb3-td3")]["after_start_iqm"]) == 20.0
+    assert "mean after random phase" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test_a_protocol_is_named_once_with_what_differs_from_it(tmp_path):
+    run = write_run(tmp_path / "p", "Hopper-v5", "lif-san", [0], [(0, 20000, "5")],
+                    options={"coding": "pop-det", "det_threshold": 0.999})
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "protocol": "popsan", "update_start": 1000,
+                                                 "update_every": 50, "norm_every": 50, "obs_norm": "none"}))
+    assert load_run(run).configuration == "lif-san (coding=pop-det, obs_norm=none, protocol=popsan)"

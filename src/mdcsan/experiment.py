@@ -13,7 +13,7 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     total_steps = 1_000_000
 
 The configurations are the product tasks x actors x codings x neurons, in that order; codings,
-neurons and the spiking-only settings (``timesteps``, ``dn_theta``) do not apply to, nor multiply,
+neurons and the spiking-only settings (:data:`SPIKING_SETTINGS`) do not apply to, nor multiply,
 the non-spiking actors (``dan``, ``pop-dan``). Each configuration is one ``mdcsan train`` process
 training all seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR`` or
 ``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``). Grids that share a configuration
@@ -61,7 +61,7 @@ from .actors import ACTORS, SpikingActor
 from .coding import CODINGS
 from .errors import UserError
 from .neurons import NEURON_KINDS
-from .train import RESUMABLE_CHANGES, TrainConfig, stored_config
+from .train import RESUMABLE_CHANGES, TrainConfig, stored_config, with_protocol
 
 try:
     import fcntl
@@ -73,7 +73,7 @@ GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "tr
 #: Training settings that the grid's axes set; they cannot appear in ``[train]``.
 AXIS_SETTINGS = ("env", "actor", "coding", "neuron")
 #: Training settings of spiking actors only; dropped for the other actors.
-SPIKING_SETTINGS = ("timesteps", "dn_theta")
+SPIKING_SETTINGS = ("timesteps", "dn_theta", "det_threshold")
 #: What a run folder needs: ``start`` a new run, ``restart`` one that never reached its first
 #: checkpoint, ``resume`` from the checkpoint, ``skip`` a finished run, or nothing because of a
 #: ``conflict`` (the folder holds something else).
@@ -197,7 +197,8 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
                 settings = {k: v for k, v in train.items() if k not in SPIKING_SETTINGS}
                 pairs = [(None, None)]
             for coding, neuron in pairs:
-                cfg = TrainConfig(env=task, actor=actor, coding=coding, neuron=neuron, **copy.deepcopy(settings))
+                cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
+                                                   **copy.deepcopy(settings)}))
                 configurations.append(Configuration(run_name(cfg), cfg))
     names = [c.name for c in configurations]
     twice = sorted({n for n in names if names.count(n) > 1})

@@ -18,19 +18,30 @@ from torch import Tensor
 NORM_EPS = float(np.finfo(np.float32).eps)
 
 
+#: Observation normalisations (``--obs-norm``): ``clip``, running mean and variance clipped to
+#: [-3, 3] (PopSAN's convention); ``running``, the same without the clip; ``none``, raw observations
+#: (Stable-Baselines3's and CleanRL's convention). The statistics are kept in every mode.
+OBS_NORMS = ("clip", "running", "none")
+#: Normalised components beyond this many running standard deviations are what ``clip`` clips.
+CLIP_STD = 3.0
+
+
 class RunningNorm:
     """Per-seed running mean and variance of observations (parallel Welford update, float64).
 
-    ``normalize(obs)``: ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` for ``obs``
-    ``[E, ..., obs_dim]``.
+    ``normalize(obs)`` for ``obs [E, ..., obs_dim]``, by ``mode`` (:data:`OBS_NORMS`):
+    ``clip((obs - mean) / sqrt(var + eps), -clip, clip)`` (``clip``), the same unclipped
+    (``running``), or ``obs`` itself in float32 (``none``).
     """
 
-    def __init__(self, n_seeds: int, obs_dim: int, device: torch.device | str = "cpu", clip: float = 3.0,
-                 eps: float = NORM_EPS) -> None:
+    def __init__(self, n_seeds: int, obs_dim: int, device: torch.device | str = "cpu", clip: float = CLIP_STD,
+                 eps: float = NORM_EPS, mode: str = "clip") -> None:
+        if mode not in OBS_NORMS:
+            raise ValueError(f"unknown observation normalisation {mode!r}; allowed: {', '.join(OBS_NORMS)}")
         self.count = torch.zeros(n_seeds, 1, dtype=torch.float64, device=device)
         self.mean = torch.zeros(n_seeds, obs_dim, dtype=torch.float64, device=device)
         self.m2 = torch.zeros(n_seeds, obs_dim, dtype=torch.float64, device=device)
-        self.clip, self.eps = clip, eps
+        self.clip, self.eps, self.mode = clip, eps, mode
         self._cache: tuple[Tensor, Tensor] | None = None
 
     @property
@@ -49,6 +60,20 @@ class RunningNorm:
         self.m2 += delta * (obs - self.mean)
         self._cache = None
 
+    def merge(self, block: Tensor) -> None:
+        """Add a block of observations per seed, ``[E, n, obs_dim]``, at once (the parallel
+        merge of two sets' counts, means and squared deviations; Chan et al. 1979)."""
+        block = block.to(torch.float64)
+        n_b = block.shape[1]
+        mean_b = block.mean(dim=1)
+        m2_b = ((block - mean_b.unsqueeze(1)) ** 2).sum(dim=1)
+        count = self.count + n_b
+        delta = mean_b - self.mean
+        self.mean += delta * (n_b / count)
+        self.m2 += m2_b + delta ** 2 * (self.count * n_b / count)
+        self.count = count
+        self._cache = None
+
     def _scale(self) -> tuple[Tensor, Tensor]:
         if self._cache is None:
             mean = self.mean.to(torch.float32)
@@ -56,10 +81,24 @@ class RunningNorm:
             self._cache = (mean, inv_std)
         return self._cache
 
-    def normalize(self, obs: Tensor) -> Tensor:
+    def standardize(self, obs: Tensor) -> Tensor:
+        """``(obs - mean) / sqrt(var + eps)`` in float32, unclipped, whatever the mode; ``obs [E, ..., obs_dim]``."""
         mean, inv_std = self._scale()
         shape = (mean.shape[0],) + (1,) * (obs.ndim - 2) + (mean.shape[1],)
-        return ((obs - mean.view(shape)) * inv_std.view(shape)).clamp(-self.clip, self.clip)
+        return (obs - mean.view(shape)) * inv_std.view(shape)
+
+    def normalize(self, obs: Tensor) -> Tensor:
+        """What the networks see of ``obs [E, ..., obs_dim]``, by the mode."""
+        if self.mode == "none":
+            return obs.to(torch.float32)
+        z = self.standardize(obs)
+        return z.clamp(-self.clip, self.clip) if self.mode == "clip" else z
+
+    def clipped_fraction(self, obs: Tensor) -> Tensor:
+        """Per seed, the fraction of components of ``obs [E, ..., obs_dim]`` at least ``clip``
+        running standard deviations from the mean (what mode ``clip`` clips), ``[E]``."""
+        z = self.standardize(obs)
+        return (z.abs() >= self.clip).to(torch.float32).flatten(1).mean(dim=1)
 
     def state_dict(self) -> dict[str, Tensor]:
         return {"count": self.count.cpu(), "mean": self.mean.cpu(), "m2": self.m2.cpu()}

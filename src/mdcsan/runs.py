@@ -36,7 +36,8 @@ from .replay import ReplayStore
 
 EVAL_FIELDS = ("seed", "step", "return_mean", "return_std", "length_mean", "wall_s")
 RATE_FIELDS = ("seed", "step", "layer", "rate")
-PROGRESS_FIELDS = ("seed", "step", "critic_loss", "actor_loss", "q_mean", "steps_per_s", "fr_output")
+PROGRESS_FIELDS = ("seed", "step", "critic_loss", "actor_loss", "q_mean", "steps_per_s", "fr_output", "act_saturated",
+                   "obs_clipped")
 POLICY_FORMAT = "mdcsan-policy-1"
 
 
@@ -234,8 +235,9 @@ def policy_path(run_dir: Path, seed: int) -> Path:
 
 
 def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
-                act_high: np.ndarray, env_id: str, clip: float, eps: float) -> None:
-    """Write one seed's deployable policy (``actor`` must have one member)."""
+                act_high: np.ndarray, env_id: str, clip: float, eps: float, obs_norm: str = "clip") -> None:
+    """Write one seed's deployable policy (``actor`` must have one member); ``obs_norm`` is the
+    run's observation normalisation (:data:`~mdcsan.replay.OBS_NORMS`)."""
     if actor.n_seeds != 1:
         raise ValueError("save_policy needs a one-seed actor; use actors.select_member first")
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -246,28 +248,34 @@ def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndar
         "obs_var": torch.as_tensor(obs_var, dtype=torch.float64),
         "act_low": torch.as_tensor(act_low, dtype=torch.float64),
         "act_high": torch.as_tensor(act_high, dtype=torch.float64),
-        "clip": float(clip), "eps": float(eps)}, path)
+        "clip": float(clip), "eps": float(eps), "obs_norm": obs_norm}, path)
 
 
 class Policy:
     """A trained actor ready to act on raw observations.
 
     ``act(obs)``: ``obs`` ``[obs_dim]`` or ``[B, obs_dim]`` -> actions ``[act_dim]`` or
-    ``[B, act_dim]`` within the task's bounds. Observation normalisation is applied inside.
+    ``[B, act_dim]`` within the task's bounds. Observation normalisation (``obs_norm``, as in
+    training: ``clip``, ``running`` or ``none``) is applied inside.
     """
 
     def __init__(self, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
-                 act_high: np.ndarray, env_id: str, seed: int, clip: float, eps: float) -> None:
+                 act_high: np.ndarray, env_id: str, seed: int, clip: float, eps: float,
+                 obs_norm: str = "clip") -> None:
         self.actor = actor.eval()
         self.env_id, self.seed = env_id, seed
         self.obs_dim, self.act_dim = actor.obs_dim, actor.act_dim
         self.mean = np.asarray(obs_mean, dtype=np.float32)
         self.inv_std = (1.0 / np.sqrt(np.asarray(obs_var, dtype=np.float64) + eps)).astype(np.float32)
         self.act_low, self.act_high = np.asarray(act_low), np.asarray(act_high)
-        self.clip = clip
+        self.clip, self.obs_norm = clip, obs_norm
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs.astype(np.float32) - self.mean) * self.inv_std, -self.clip, self.clip)
+        """What the actor sees of raw observations ``[B, obs_dim]`` (float32)."""
+        if self.obs_norm == "none":
+            return obs.astype(np.float32)
+        z = (obs.astype(np.float32) - self.mean) * self.inv_std
+        return np.clip(z, -self.clip, self.clip) if self.obs_norm == "clip" else z
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
@@ -294,7 +302,8 @@ def _load_policy_file(path: Path) -> Policy:
                        **cfg["options"])
     actor.load_state_dict(data["state_dict"])
     return Policy(actor, data["obs_mean"].numpy(), data["obs_var"].numpy(), data["act_low"].numpy(),
-                  data["act_high"].numpy(), data["env"], int(data["seed"]), data["clip"], data["eps"])
+                  data["act_high"].numpy(), data["env"], int(data["seed"]), data["clip"], data["eps"],
+                  data.get("obs_norm", "clip"))
 
 
 def policy_seeds(run_dir: Path) -> list[int]:

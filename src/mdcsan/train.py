@@ -34,12 +34,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .actors import ACTORS, make_actor, select_member
+from .actors import ACTORS, SpikingActor, make_actor, select_member
 from .critics import TwinCritic
 from .envs import get_env_state, make_envs, reset_all, set_env_state
 from .errors import UserError
 from .evaluate import Evaluator, summarize
-from .replay import ReplayStore, RunningNorm
+from .replay import OBS_NORMS, ReplayStore, RunningNorm
 from .runs import (EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, CsvLog, ReplayChunks, atomic_torch_save,
                    policy_path, save_policy, versions, write_json)
 from .td3 import PRECISIONS, TD3, TD3Config
@@ -50,11 +50,25 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: Runs at least this long fuse (compile) the neuron timesteps unless told otherwise: the one-off
 #: compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays for itself.
 AUTO_FUSE_STEPS = 100_000
+#: ``--protocol`` presets: the conventions of another codebase's training loop, applied beneath the
+#: flags given. ``popsan``: PopSAN's TD3 (and ILC-SAN's): updates from step 1000 in blocks of 50 after
+#: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
+#: normalisation, and for spiking actors its pop-det threshold 0.999.
+PROTOCOLS: dict[str, dict[str, Any]] = {
+    "popsan": {"update_start": 1000, "update_every": 50, "norm_every": 50, "obs_norm": "clip"},
+}
+#: What a preset sets for spiking actors only.
+SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
+#: An action component beyond this magnitude counts as saturated (``act_saturated`` in progress.csv).
+SATURATED = 0.99
+#: The per-seed metrics of a progress.csv row besides seed, step and steps/s, averaged over the row's steps.
+LOGGED_METRICS = ("critic_loss", "actor_loss", "q_mean", "fr_output", "act_saturated", "obs_clipped")
 
 
 @dataclass
 class TrainConfig:
-    """Every setting of a training run; the fields are the flags of ``mdcsan train``."""
+    """Every setting of a training run; the fields are the flags of ``mdcsan train``. ``protocol``
+    names the preset the settings came from: :func:`with_protocol` fills its values in."""
 
     env: str = "Hopper-v5"
     actor: str = "mdc-san"
@@ -64,10 +78,16 @@ class TrainConfig:
     eval_episodes: int = 10
     eval_seed: int = 0
     start_steps: int = 10_000
+    update_start: int | None = None
+    update_every: int = 1
+    obs_norm: str = "clip"
+    norm_every: int | None = None
+    protocol: str | None = None
     coding: str | None = None
     neuron: str | None = None
     timesteps: int | None = None
     dn_theta: str | None = None
+    det_threshold: float | None = None
     batch_size: int = 100
     buffer_size: int = 1_000_000
     gamma: float = 0.99
@@ -86,6 +106,20 @@ class TrainConfig:
     precision: str = "fp32"
     fused: bool | None = None
 
+    def first_update_step(self) -> int:
+        """Gradient updates are made at the steps after this one (``update_start``; default the
+        end of the random phase)."""
+        return self.start_steps if self.update_start is None else self.update_start
+
+    def updates_at(self, step: int) -> int:
+        """How many gradient updates follow environment step ``step`` (1-based): ``update_every``
+        of them at every ``update_every``-th step after :meth:`first_update_step`, else none. With
+        ``update_every`` 1 (the default) one update per step, Fujimoto et al.'s schedule; PopSAN's is
+        50 updates after every 50 steps."""
+        if step <= self.first_update_step() and self.first_update_step() > 0:
+            return 0
+        return self.update_every if step % self.update_every == 0 else 0
+
     def use_fused(self) -> bool:
         """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
         auto)."""
@@ -101,6 +135,18 @@ class TrainConfig:
                 raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(self, name)}")
         if self.start_steps < 0:
             raise UserError(f"--start-steps must be zero or positive, got {self.start_steps}")
+        if self.update_start is not None and self.update_start < 0:
+            raise UserError(f"--update-start must be zero or positive, got {self.update_start}")
+        if self.update_every <= 0:
+            raise UserError(f"--update-every must be a positive number, got {self.update_every}")
+        if self.obs_norm not in OBS_NORMS:
+            raise UserError(f"unknown --obs-norm {self.obs_norm!r}; choose one of: {', '.join(OBS_NORMS)}")
+        if self.norm_every is not None and self.norm_every <= 0:
+            raise UserError(f"--norm-every must be a positive number, got {self.norm_every}")
+        if self.protocol is not None and self.protocol not in PROTOCOLS:
+            raise UserError(f"unknown --protocol {self.protocol!r}; choose one of: {', '.join(PROTOCOLS)}")
+        if self.det_threshold is not None and self.det_threshold <= 0:
+            raise UserError(f"--det-threshold must be positive, got {self.det_threshold}")
         if self.precision not in PRECISIONS:
             raise UserError(f"unknown --precision {self.precision!r}; choose one of: {', '.join(PRECISIONS)}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -125,14 +171,15 @@ class TrainConfig:
             torch.device(self.device)
         except RuntimeError:
             raise UserError(f"--device {self.device!r} is not a device PyTorch knows; use cpu or cuda") from None
-        if self.actor in ("dan", "pop-dan") and (self.coding or self.neuron or self.timesteps or self.dn_theta):
-            raise UserError(f"--coding, --neuron, --timesteps and --dn-theta apply to spiking actors "
-                            f"(mdc-san, lif-san), not to {self.actor}")
+        spiking_only = (self.coding, self.neuron, self.timesteps, self.dn_theta, self.det_threshold)
+        if self.actor in ("dan", "pop-dan") and any(v is not None for v in spiking_only):
+            raise UserError(f"--coding, --neuron, --timesteps, --dn-theta and --det-threshold apply to spiking "
+                            f"actors (mdc-san, lif-san), not to {self.actor}")
 
     def actor_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
         opts: dict[str, Any] = {}
-        for name in ("coding", "neuron", "timesteps"):
+        for name in ("coding", "neuron", "timesteps", "det_threshold"):
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
         if self.dn_theta is not None:
@@ -176,7 +223,11 @@ class Trainer:
         except ValueError as err:
             raise UserError(str(err)) from None
         critic = TwinCritic(self.spec.obs_dim, self.spec.act_dim, cfg.seeds).to(self.device)
-        self.norm = RunningNorm(e, self.spec.obs_dim, self.device)
+        self.norm = RunningNorm(e, self.spec.obs_dim, self.device, mode=cfg.obs_norm)
+        # with --norm-every K: each step's pre-step observations, merged into the statistics by K
+        self.norm_block = (None if cfg.norm_every is None else
+                           torch.zeros(e, cfg.norm_every, self.spec.obs_dim, dtype=torch.float64, device=self.device))
+        self.norm_fill = 0
         self.replay = ReplayStore(e, self.spec.obs_dim, self.spec.act_dim, cfg.buffer_size, self.device)
         td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
                             cfg.actor_lr or self.actor.default_lr, cfg.critic_lr, cfg.precision)
@@ -237,6 +288,7 @@ class Trainer:
             "format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(self.cfg), "step": self.step,
             "elapsed": self.elapsed, "last_eval": self.last_eval, "td3": self.td3.state_dict(),
             "norm": self.norm.state_dict(), "replay": replay, "rng": self.rng_state(),
+            "norm_block": None if self.norm_block is None else self.norm_block[:, :self.norm_fill].cpu(),
             "env_states": [get_env_state(env) for env in self.envs], "obs": torch.from_numpy(self.obs.copy()),
             "ep_return": torch.from_numpy(self.ep_return.copy()), "ep_len": torch.from_numpy(self.ep_len.copy()),
             "progress_acc": {k: v.cpu() for k, v in self.acc.items()}, "progress_n": dict(self.n),
@@ -276,6 +328,9 @@ class Trainer:
         self.chunks.restore(state["replay"], self.replay)
         self.td3.load_state_dict(state["td3"])
         self.norm.load_state_dict(state["norm"])
+        if self.norm_block is not None:
+            self.norm_fill = state["norm_block"].shape[1]
+            self.norm_block[:, :self.norm_fill] = state["norm_block"].to(self.device)
         self.set_rng_state(state["rng"])
         self.step, self.elapsed, self.last_eval = int(state["step"]), float(state["elapsed"]), state["last_eval"]
         self.checkpoint_step = self.step
@@ -300,7 +355,7 @@ class Trainer:
             obs_t = torch.as_tensor(self.obs, device=self.device)
             mask = torch.arange(len(self.envs), device=self.device) == k
             self.replay.begin(obs_t, mask)
-            self.norm.update(obs_t, mask)
+            self.observe(obs_t, mask)
         for log in (self.eval_log, self.rate_log, self.progress_log):
             log.truncate_after(self.step)
         self.chunks.remove_strays()
@@ -325,7 +380,23 @@ class Trainer:
         self.check_finite(self.obs, np.zeros(len(self.envs)), 0, self.cfg.seeds, " at a reset")
         obs_t = torch.as_tensor(self.obs, device=self.device)
         self.replay.begin(obs_t)
-        self.norm.update(obs_t)
+        self.observe(obs_t)
+
+    def observe(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """Observations ``[E, obs_dim]`` just arrived (after a reset or a step; only the seeds in
+        ``mask [E]`` when given) enter the statistics, unless ``norm_every`` is set: then
+        :meth:`env_step` adds each step's pre-step observation instead, in blocks (PopSAN's)."""
+        if self.norm_block is None:
+            self.norm.update(obs, mask)
+
+    def observe_pre_step(self) -> None:
+        """With ``norm_every`` K: keep the observation this step acts on; every K steps merge the
+        kept ones into the statistics."""
+        self.norm_block[:, self.norm_fill] = torch.as_tensor(self.obs, device=self.device)
+        self.norm_fill += 1
+        if self.norm_fill == self.cfg.norm_every:
+            self.norm.merge(self.norm_block)
+            self.norm_fill = 0
 
     def check_finite(self, obs: np.ndarray, rew: np.ndarray, step: int, seeds: list[int], where: str = "") -> None:
         """Raise :class:`NonFiniteError` naming the step and the first seed whose observations
@@ -340,20 +411,30 @@ class Trainer:
                 f"step {step} for seed {seeds[k]}; the run stopped before using it. {self.after_failure('fix the task')}")
 
     def act(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Actions in [-1, 1] ``[E, act_dim]`` for the current observations, and the actor's
-        firing rates (none while acting at random)."""
+        """Actions in [-1, 1] ``[E, act_dim]`` for the current observations, and per-seed
+        diagnostics ``[E]``: ``obs_clipped``, the fraction of observation components at least 3
+        running standard deviations out (clipped under ``--obs-norm clip``); once the policy acts,
+        ``act_saturated``, the fraction of its action components (before the exploration noise)
+        with ``|a| > 0.99``, and the actor's output firing rate ``output`` (spiking actors)."""
         e, cfg = len(self.envs), self.cfg
+        raw = torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)
+        diag = {"obs_clipped": self.norm.clipped_fraction(raw)}
         if self.step < cfg.start_steps:
-            return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, {}
+            return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, diag
         with torch.no_grad():
-            obs = self.norm.normalize(torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)).unsqueeze(1)
-            a, stats = self.policy(obs)
-            a = a[:, 0] + cfg.expl_noise * torch.randn(e, self.spec.act_dim, device=self.device)
-        return a.clamp(-1.0, 1.0), stats
+            a, stats = self.policy(self.norm.normalize(raw).unsqueeze(1))
+            a = a[:, 0]
+            diag["act_saturated"] = (a.abs() > SATURATED).to(torch.float32).mean(dim=1)
+            if "output" in stats:
+                diag["fr_output"] = stats["output"][:, 0]
+            a = a + cfg.expl_noise * torch.randn(e, self.spec.act_dim, device=self.device)
+        return a.clamp(-1.0, 1.0), diag
 
     def env_step(self, a: torch.Tensor) -> None:
         """Step every task with actions ``a [E, act_dim]``, store the transitions, start new
         episodes where they ended."""
+        if self.norm_block is not None:
+            self.observe_pre_step()
         actions = self.spec.to_env_action(a.cpu().numpy())
         results = [env.step(actions[k]) for k, env in enumerate(self.envs)]
         next_obs = np.stack([r[0] for r in results]).astype(np.float64)
@@ -365,7 +446,7 @@ class Trainer:
         dev = self.device
         next_t = torch.as_tensor(next_obs, device=dev)
         self.replay.add(a, torch.as_tensor(rew, device=dev), torch.as_tensor(term, device=dev), next_t)
-        self.norm.update(next_t)
+        self.observe(next_t)
         self.ep_return += rew
         self.ep_len += 1
         done = term | trunc
@@ -377,7 +458,7 @@ class Trainer:
             mask = torch.as_tensor(done, device=dev)
             reset_t = torch.as_tensor(next_obs, device=dev)
             self.replay.begin(reset_t, mask)
-            self.norm.update(reset_t, mask)
+            self.observe(reset_t, mask)
         self.obs = next_obs
 
     def evaluate(self) -> dict[str, np.ndarray]:
@@ -424,7 +505,8 @@ class Trainer:
         mean = self.norm.mean.cpu().numpy()
         for k, s in enumerate(seeds):
             save_policy(policy_path(self.run_dir, s), select_member(self.actor, k), mean[k], var[k],
-                        self.spec.act_low, self.spec.act_high, self.cfg.env, self.norm.clip, self.norm.eps)
+                        self.spec.act_low, self.spec.act_high, self.cfg.env, self.norm.clip, self.norm.eps,
+                        self.norm.mode)
 
     def record_progress(self, sps: float) -> None:
         """Write the progress rows of the steps since the last row, and start new sums."""
@@ -432,11 +514,11 @@ class Trainer:
         rows = []
         for k, s in enumerate(self.cfg.seeds):
             row = {"seed": s, "step": self.step, "steps_per_s": round(sps, 2)}
-            for name in ("critic_loss", "actor_loss", "q_mean", "fr_output"):
+            for name in LOGGED_METRICS:
                 row[name] = float(vals[name][k]) if name in vals and self.n[name] else ""
             rows.append(row)
             if self.writer is not None:
-                for name in ("critic_loss", "actor_loss", "q_mean", "fr_output"):
+                for name in LOGGED_METRICS:
                     if row[name] != "":
                         self.writer.add_scalar(f"seed{s}/{name}", row[name], self.step)
         self.progress_log.write(rows)
@@ -489,12 +571,11 @@ class Trainer:
                   dynamic_ncols=True, mininterval=1.0, file=sys.stderr) as bar:
             while self.step < cfg.total_steps:
                 tick = time.perf_counter()
-                a, stats = self.act()
+                a, diag = self.act()
                 self.env_step(a)
                 self.step += 1
-                if "output" in stats:
-                    self.accumulate({"fr_output": stats["output"][:, 0]})
-                if self.step > cfg.start_steps or cfg.start_steps == 0:
+                self.accumulate(diag)
+                for _ in range(cfg.updates_at(self.step)):
                     self.accumulate(self.td3.update(self.replay.sample(cfg.batch_size)))
                 self.elapsed += time.perf_counter() - tick
                 bar.update(1)
@@ -604,6 +685,21 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
         raise
 
 
+def with_protocol(settings: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` (keyword arguments of :class:`TrainConfig`) with the values of its
+    ``protocol`` preset (:data:`PROTOCOLS`) filled in where the settings give none."""
+    name = settings.get("protocol")
+    if name is None:
+        return settings
+    if name not in PROTOCOLS:
+        raise UserError(f"unknown --protocol {name!r}; choose one of: {', '.join(PROTOCOLS)}")
+    preset = dict(PROTOCOLS[name])
+    actor = ACTORS.get(settings.get("actor", TrainConfig.actor))
+    if actor is not None and issubclass(actor, SpikingActor):
+        preset.update(SPIKING_PROTOCOLS.get(name, {}))
+    return {**preset, **settings}
+
+
 def stored_config(run_dir: Path) -> TrainConfig:
     """The settings stored in a run folder's ``config.json``."""
     path = Path(run_dir) / "config.json"
@@ -621,7 +717,7 @@ def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfi
     """Defaults, overridden by the run's stored settings when resuming, then by the flags given.
     A resume may only change :data:`RESUMABLE_CHANGES`; other differences are refused by name."""
     if resume_dir is None:
-        return TrainConfig(**given)
+        return TrainConfig(**with_protocol(given))
     base = stored_config(resume_dir)
     changed = [k for k, v in given.items() if k not in RESUMABLE_CHANGES and getattr(base, k) != v]
     if changed:
@@ -650,10 +746,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-episodes", type=int, help=f"episodes per evaluation (default {d.eval_episodes})")
     p.add_argument("--eval-seed", type=int, help="reset seed of evaluation episode 0; episode k gets +k (default 0)")
     p.add_argument("--start-steps", type=int, help=f"uniform random steps before the policy acts (default {d.start_steps})")
+    p.add_argument("--update-start", type=int,
+                   help="gradient updates are made after this step (default: --start-steps; PopSAN: 1000, inside "
+                   "the random phase)")
+    p.add_argument("--update-every", type=int,
+                   help=f"every N steps, N gradient updates (default {d.update_every}: one update per step; "
+                   "PopSAN: 50)")
+    p.add_argument("--norm-every", type=int,
+                   help="observation statistics from each step's pre-step observation, merged every K steps "
+                   "(PopSAN: 50; default: every observation as it arrives, episodes' final ones included)")
+    p.add_argument("--protocol", choices=list(PROTOCOLS),
+                   help="set another codebase's conventions at once, beneath the flags given: popsan = "
+                   "--update-start 1000 --update-every 50 --norm-every 50 --obs-norm clip, and --det-threshold "
+                   "0.999 for spiking actors")
+    p.add_argument("--obs-norm", choices=OBS_NORMS,
+                   help="observations the actor and critics see: clip (running mean and std, clipped to [-3, 3]: "
+                   "PopSAN's), running (the same unclipped), none (raw, as Stable-Baselines3) "
+                   f"(default {d.obs_norm})")
     p.add_argument("--coding", help="input coding of a spiking actor: pop, pop-det, pop-uni, pop-poi, poi")
     p.add_argument("--neuron", help="neuron of a spiking actor: dn, lif, dn-learnable")
     p.add_argument("--timesteps", type=int, help="spike timesteps T of a spiking actor (default 5)")
     p.add_argument("--dn-theta", help="theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*")
+    p.add_argument("--det-threshold", type=float,
+                   help="threshold of the pop-det coding's pseudo-neurons (default 1.0; PopSAN: 0.999)")
     p.add_argument("--batch-size", type=int, help=f"minibatch per seed (default {d.batch_size})")
     p.add_argument("--buffer-size", type=int, help=f"replay capacity per seed (default {d.buffer_size})")
     p.add_argument("--gamma", type=float, help=f"discount (default {d.gamma})")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import inspect
 import json
 import math
@@ -32,12 +33,14 @@ from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, SpikingActor, actor_options
 from ..errors import UserError
+from ..train import TrainConfig, with_protocol
 from . import energy
 from .stats import (
     final_returns,
     iqm,
     iqm_bootstrap_ci,
     max_of_seed_average,
+    mean_after,
     seed_average,
     smooth,
 )
@@ -48,23 +51,30 @@ DEFAULT_SMOOTH = 5
 N_BOOT = 10_000
 #: Options named first in a configuration's label, in this order; the others follow sorted.
 LEADING_OPTIONS = ("coding", "neuron")
+#: Training conventions that make a configuration of their own (in its label) where a run's
+#: config.json has a value other than ``mdcsan train``'s default.
+CONVENTIONS = ("protocol", "obs_norm", "update_start", "update_every", "norm_every")
+#: Actor options a ``--protocol`` preset may set (not named in the label when they are the preset's).
+PROTOCOL_SETTINGS = ("det_threshold",)
 
 TABLE_COLUMNS = (
     "task", "configuration", "actor", "max_avg_return", "max_avg_step", "max_avg_seeds", "final_iqm",
-    "final_ci_low", "final_ci_high", "n_seeds", "final_step_min", "final_step_max", "runs",
+    "final_ci_low", "final_ci_high", "after_start_iqm", "after_start_ci_low", "after_start_ci_high", "n_seeds", "final_step_min", "final_step_max", "runs",
 )
 
 
 @dataclass(frozen=True)
 class Run:
-    """One run folder: its task, configuration label and evaluations (one dict per row, keys
-    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing))."""
+    """One run folder: its task, configuration label, evaluations (one dict per row, keys
+    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)) and the steps of
+    its random phase."""
 
     path: Path
     task: str
     actor: str
     configuration: str
     evaluations: list[dict[str, Any]]
+    start_steps: int
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -99,7 +109,18 @@ def load_run(run_dir: Path) -> Run:
     if not isinstance(options, dict):
         raise UserError(f"'actor_options' in {config_path} must be a JSON object")
     evaluations = _read_evaluations(run_dir, config.get("seeds"))
-    return Run(run_dir, config["env"], config["actor"], configuration_label(config["actor"], options), evaluations)
+    # a --protocol's preset counts as the default of the conventions it sets: the label names the
+    # protocol and only what differs from it
+    baseline = {**dataclasses.asdict(TrainConfig()),
+                **with_protocol({"actor": config["actor"], "protocol": config.get("protocol")}), "protocol": None}
+    conventions = {k: config[k] for k in CONVENTIONS if k in config and config[k] != baseline[k]}
+    options = {k: v for k, v in options.items() if not (k in PROTOCOL_SETTINGS and v == baseline.get(k))}
+    defaults = TrainConfig()
+    start_steps = config.get("start_steps", defaults.start_steps)
+    if not isinstance(start_steps, int):
+        raise UserError(f"'start_steps' in {config_path} must be a whole number")
+    return Run(run_dir, config["env"], config["actor"], configuration_label(config["actor"], {**options, **conventions}),
+               evaluations, start_steps)
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -> dict[str, Any]:
@@ -253,10 +274,16 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
     values = [v for _, v in final.values()]
     final_steps = [t for t, _ in final.values()]
     low, high = iqm_bootstrap_ci(values, n_boot=N_BOOT, seed=0)
+    # each run's own random phase: pooled runs may differ in it
+    after = {s: v for r in runs for s, v in mean_after(*_columns([r]), r.start_steps).items()}
+    area = list(after.values())
+    area_low, area_high = iqm_bootstrap_ci(area, n_boot=N_BOOT, seed=0)
     return {
         "task": task, "configuration": label, "actor": runs[0].actor,
         "max_avg_return": best["max_return"], "max_avg_step": best["step"], "max_avg_seeds": best["n_seeds"],
-        "final_iqm": iqm(values), "final_ci_low": low, "final_ci_high": high, "n_seeds": len(final),
+        "final_iqm": iqm(values), "final_ci_low": low, "final_ci_high": high,
+        "after_start_iqm": iqm(area), "after_start_ci_low": area_low, "after_start_ci_high": area_high,
+        "n_seeds": len(final),
         "final_step_min": min(final_steps, default=None), "final_step_max": max(final_steps, default=None),
         "runs": ";".join(str(r.path) for r in runs),
     }
@@ -319,11 +346,14 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
          "that step (the paper's Table 1; bold: best of the task); **at step (seeds)**: where it was reached and over "
          "how many of the configuration's seeds. **final return IQM [95% CI]**: interquartile mean over seeds of each "
          f"seed's return at its last evaluation, with a percentile-bootstrap interval ({N_BOOT} resamples); "
+         "**mean after random phase IQM [95% CI]**: the same statistics of each seed's mean return over its "
+         "evaluations after the uniform random start steps (the area under its curve there); "
          "**final steps**: the steps of those last evaluations. Returns are means over each evaluation's episodes; "
          "missing evaluations are left out."),
         "",
-        "| task | configuration | max avg return | at step (seeds) | final return IQM [95% CI] | seeds | final steps |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        "| task | configuration | max avg return | at step (seeds) | final return IQM [95% CI] "
+        "| mean after random phase IQM [95% CI] | seeds | final steps |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         best = _fmt(r["max_avg_return"])
@@ -331,13 +361,15 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
             best = f"**{best}**"
         at = "–" if r["max_avg_step"] is None else f"{r['max_avg_step']} ({r['max_avg_seeds']}/{r['n_seeds']})"
         final = f"{_fmt(r['final_iqm'])} [{_fmt(r['final_ci_low'])}, {_fmt(r['final_ci_high'])}]"
+        area = f"{_fmt(r['after_start_iqm'])} [{_fmt(r['after_start_ci_low'])}, {_fmt(r['after_start_ci_high'])}]"
         if r["final_step_min"] is None:
             steps = "–"
         elif r["final_step_min"] == r["final_step_max"]:
             steps = str(r["final_step_min"])
         else:
             steps = f"{r['final_step_min']}–{r['final_step_max']}"
-        lines.append(f"| {r['task']} | {r['configuration']} | {best} | {at} | {final} | {r['n_seeds']} | {steps} |")
+        lines.append(f"| {r['task']} | {r['configuration']} | {best} | {at} | {final} | {area} | {r['n_seeds']} "
+                     f"| {steps} |")
     return "\n".join(lines) + "\n"
 
 

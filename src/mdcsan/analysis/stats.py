@@ -110,6 +110,18 @@ def final_returns(seeds: ArrayLike, steps: ArrayLike, returns: ArrayLike) -> dic
     return dict(sorted(out.items()))
 
 
+def mean_after(seeds: ArrayLike, steps: ArrayLike, returns: ArrayLike, after: int) -> dict[int, float]:
+    """Each seed's mean return over its evaluations at steps strictly after ``after`` (e.g. the
+    random phase): ``{seed: mean}``, the area under its learning curve there, far less noisy than
+    one evaluation. NaN returns are dropped; a seed without any evaluation there is left out."""
+    seed_arr, step_arr, ret_arr = _columns(seeds, steps, returns)
+    keep = (step_arr > after) & np.isfinite(ret_arr)
+    out: dict[int, list[float]] = {}
+    for s, r in zip(seed_arr[keep].tolist(), ret_arr[keep].tolist()):
+        out.setdefault(s, []).append(r)
+    return {s: float(np.mean(v)) for s, v in sorted(out.items())}
+
+
 def group_columns(
     records: Iterable[Mapping[str, Any]], by: Sequence[str], columns: Sequence[str]
 ) -> dict[tuple[Any, ...], dict[str, np.ndarray]]:

@@ -1,0 +1,255 @@
+"""Learning benchmark: our actors beside Stable-Baselines3's TD3, same seeds, budget and evaluation.
+
+    python benchmarks/learning.py run hopper-100k --runs ../learning-runs          # resumes when stopped
+    python benchmarks/learning.py run hopper-100k --runs ../learning-runs --only dan-obs-none sb3-td3
+    python benchmarks/learning.py publish hopper-100k --runs ../learning-runs --out results/learning
+    mdcsan report results/learning/hopper-100k/* --out results/learning/hopper-100k/report
+
+A suite (``SUITES``) is a task, a budget, an evaluation protocol, seeds and configurations. Each of
+ours is one ``mdcsan train`` run of all the suite's seeds (one process, one thread), resumed from
+its checkpoint when the suite is run again. Stable-Baselines3's TD3 (the paper's hyperparameters,
+its default raw observations) runs one seed per process and writes a run folder of ours,
+``sb3-td3_seedK`` (config.json and evaluations.csv, evaluated through the same
+:class:`mdcsan.evaluate.Evaluator`: noise-free episodes, episode k reset with seed k), which
+``mdcsan report`` pools into one configuration; an unfinished Stable-Baselines3 seed starts again.
+``--jobs`` processes run side by side (default 2: this machine's two cores).
+
+``publish`` copies each finished run's config.json, evaluations.csv, progress.csv and
+firing_rates.csv (never checkpoints or replay) into ``OUT/SUITE/NAME``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv")
+
+
+@dataclass(frozen=True)
+class Suite:
+    env: str
+    steps: int
+    eval_every: int
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    eval_episodes: int = 10
+    start_steps: int = 10_000
+    #: configuration name -> extra ``mdcsan train`` flags; ``sb3-td3`` is Stable-Baselines3
+    configs: dict[str, list[str]] = field(default_factory=dict)
+
+
+SUITES = {
+    "hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
+        "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
+        "sb3-td3": [],
+        "dan-obs-clip": ["--actor", "dan", "--obs-norm", "clip"],
+        "dan-obs-running": ["--actor", "dan", "--obs-norm", "running"],
+        "mdc-san-obs-running": ["--actor", "mdc-san", "--obs-norm", "running"],
+        "mdc-san-obs-clip": ["--actor", "mdc-san", "--obs-norm", "clip"],
+    }),
+    # PopSAN's actor with our defaults and with PopSAN's training conventions; MDC-SAN beside it
+    "popsan-hopper-100k": Suite("Hopper-v5", 100_000, 10_000, configs={
+        "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
+        "lif-san-pop-det-protocol-popsan": ["--actor", "lif-san", "--coding", "pop-det", "--protocol", "popsan"],
+        "mdc-san": ["--actor", "mdc-san"],
+        "mdc-san-protocol-popsan": ["--actor", "mdc-san", "--protocol", "popsan"],
+    }),
+}
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def finished(run_dir: Path, seeds: tuple[int, ...], steps: int) -> bool:
+    """Whether every seed of the run folder has its evaluation at the last step."""
+    path = run_dir / "evaluations.csv"
+    if not path.is_file():
+        return False
+    with open(path, newline="") as f:
+        done = {int(r["seed"]) for r in csv.DictReader(f) if int(float(r["step"])) == steps}
+    return set(seeds) <= done
+
+
+def jobs(suite: Suite, root: Path, only: list[str] | None) -> list[tuple[str, Path, list[str]]]:
+    """(name, run folder, command) of every unfinished run of the suite, in the suite's order,
+    Stable-Baselines3's seeds interleaved with ours so that both kinds finish early."""
+    ours, sb3 = [], []
+    for name, flags in suite.configs.items():
+        if only and name not in only:
+            continue
+        if name == "sb3-td3":
+            for s in suite.seeds:
+                run_dir = root / f"{name}_seed{s}"
+                if not finished(run_dir, (s,), suite.steps):
+                    sb3.append((f"{name}_seed{s}", run_dir, [sys.executable, __file__, "sb3", "--env", suite.env,
+                                "--seed", str(s), "--steps", str(suite.steps), "--eval-every", str(suite.eval_every),
+                                "--eval-episodes", str(suite.eval_episodes), "--start-steps", str(suite.start_steps),
+                                "--run-dir", str(run_dir)]))
+            continue
+        run_dir = root / name
+        if finished(run_dir, suite.seeds, suite.steps):
+            continue
+        mdcsan = str(Path(sys.executable).with_name("mdcsan"))
+        if (run_dir / "checkpoint.pt").is_file():
+            cmd = [mdcsan, "train", "--resume", str(run_dir), "--no-progress"]
+        else:
+            cmd = [mdcsan, "train", "--env", suite.env, "--seeds", *map(str, suite.seeds), "--total-steps",
+                   str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes", str(suite.eval_episodes),
+                   "--start-steps", str(suite.start_steps), "--no-progress", "--force", "--run-dir", str(run_dir),
+                   *flags]
+        ours.append((name, run_dir, cmd))
+    order = []
+    while ours or sb3:
+        for queue in (ours, sb3):
+            if queue:
+                order.append(queue.pop(0))
+    return order
+
+
+def run_suite(name: str, root: Path, n_jobs: int, only: list[str] | None) -> int:
+    suite = SUITES[name]
+    root = root / name
+    (root / "logs").mkdir(parents=True, exist_ok=True)
+    todo = jobs(suite, root, only)
+    print(f"{name}: {len(todo)} runs to do in {root}, {n_jobs} at a time", flush=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    running: dict[subprocess.Popen, tuple[str, float]] = {}
+    failed = []
+
+    def stop(signum: int, frame) -> None:
+        for proc in running:
+            proc.send_signal(signal.SIGTERM)  # ours checkpoint and exit; an SB3 seed starts again later
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        while todo or running:
+            while todo and len(running) < n_jobs:
+                job, run_dir, cmd = todo.pop(0)
+                log = open(root / "logs" / f"{job}.txt", "a")
+                running[subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)] = (job, time.time())
+                print(f"  started {job}", flush=True)
+            time.sleep(2)
+            for proc in [p for p in running if p.poll() is not None]:
+                job, t0 = running.pop(proc)
+                status = "finished" if proc.returncode == 0 else f"failed (exit {proc.returncode}, see logs/{job}.txt)"
+                if proc.returncode != 0:
+                    failed.append(job)
+                print(f"  {job} {status} after {(time.time() - t0) / 60:.1f} min", flush=True)
+    except KeyboardInterrupt:
+        stop(signal.SIGINT, None)
+        for proc in running:
+            proc.wait()
+        print("stopped; run the same command again to continue", file=sys.stderr)
+        return 130
+    return 1 if failed else 0
+
+
+def sb3_run(env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: int, start_steps: int,
+            run_dir: Path) -> None:
+    """One Stable-Baselines3 TD3 seed with the paper's hyperparameters, as a run folder of ours."""
+    import numpy as np
+    import stable_baselines3
+    import torch
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    from mdcsan.envs import make_env
+    from mdcsan.evaluate import Evaluator, summarize
+    from mdcsan.runs import EVAL_FIELDS, CsvLog, versions, write_json
+
+    torch.set_num_threads(1)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    hyper = {"learning_rate": 1e-3, "buffer_size": 1_000_000, "learning_starts": start_steps, "batch_size": 100,
+             "tau": 0.005, "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "policy_delay": 2,
+             "target_policy_noise": 0.2, "target_noise_clip": 0.5, "action_noise_std": 0.1,
+             "net_arch": [256, 256], "observations": "raw"}
+    write_json(run_dir / "config.json", {
+        "env": env_id, "actor": "sb3-td3", "seeds": [seed], "total_steps": steps, "eval_every": eval_every,
+        "eval_episodes": eval_episodes, "start_steps": start_steps, "implementation": "stable-baselines3",
+        "sb3": hyper, "versions": {**versions(), "stable_baselines3": stable_baselines3.__version__},
+        "command": sys.argv})
+    env = make_env(env_id)
+    evaluator = Evaluator(env_id, 1, eval_episodes)
+    log = CsvLog(run_dir / "evaluations.csv", EVAL_FIELDS)
+    t0 = time.perf_counter()
+
+    class Evaluate(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % eval_every == 0:
+                res = summarize(evaluator.run(lambda obs, active: np.stack(
+                    [self.model.predict(obs[0], deterministic=True)[0]])))
+                log.write([{"seed": seed, "step": self.num_timesteps, "return_mean": float(res["return_mean"][0]),
+                            "return_std": float(res["return_std"][0]), "length_mean": float(res["length_mean"][0]),
+                            "wall_s": round(time.perf_counter() - t0, 3)}])
+            return True
+
+    act_dim = env.action_space.shape[0]
+    model = TD3("MlpPolicy", env, learning_rate=hyper["learning_rate"], buffer_size=hyper["buffer_size"],
+                learning_starts=start_steps, batch_size=hyper["batch_size"], tau=hyper["tau"], gamma=hyper["gamma"],
+                train_freq=1, gradient_steps=1, policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
+                action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)),
+                policy_kwargs={"net_arch": hyper["net_arch"]}, seed=seed, device="cpu")
+    model.learn(steps, callback=Evaluate())
+    evaluator.close()
+
+
+def publish(name: str, root: Path, out: Path) -> None:
+    suite = SUITES[name]
+    for run_dir in sorted(p for p in (root / name).iterdir() if (p / "config.json").is_file()):
+        cfg = read_json(run_dir / "config.json")
+        if not finished(run_dir, tuple(cfg.get("seeds", suite.seeds)), suite.steps):
+            print(f"  {run_dir.name}: not finished, left out")
+            continue
+        dest = out / name / run_dir.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in PUBLISHED:
+            if (run_dir / f).is_file():
+                shutil.copy2(run_dir / f, dest / f)
+        print(f"  {run_dir.name} -> {dest}")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True)
+    r = sub.add_parser("run", help="run (or resume) a suite's unfinished runs")
+    r.add_argument("suite", choices=SUITES)
+    r.add_argument("--runs", type=Path, required=True, help="folder of the run folders (beside the checkout)")
+    r.add_argument("--jobs", type=int, default=2, help="processes side by side, one thread each (default 2)")
+    r.add_argument("--only", nargs="+", metavar="NAME", help="only these configurations")
+    pub = sub.add_parser("publish", help="copy finished runs' CSVs and config.json for committing")
+    pub.add_argument("suite", choices=SUITES)
+    pub.add_argument("--runs", type=Path, required=True)
+    pub.add_argument("--out", type=Path, required=True)
+    s = sub.add_parser("sb3", help="one Stable-Baselines3 TD3 seed (what `run` starts)")
+    s.add_argument("--env", required=True)
+    s.add_argument("--seed", type=int, required=True)
+    s.add_argument("--steps", type=int, required=True)
+    s.add_argument("--eval-every", type=int, required=True)
+    s.add_argument("--eval-episodes", type=int, required=True)
+    s.add_argument("--start-steps", type=int, required=True)
+    s.add_argument("--run-dir", type=Path, required=True)
+    args = p.parse_args()
+    if args.what == "run":
+        return run_suite(args.suite, args.runs, args.jobs, args.only)
+    if args.what == "publish":
+        publish(args.suite, args.runs, args.out)
+        return 0
+    sb3_run(args.env, args.seed, args.steps, args.eval_every, args.eval_episodes, args.start_steps, args.run_dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
