@@ -57,11 +57,12 @@ def snapshot(run_dir):
     ("paper-main", [f"{t}_{a}" for t in TASKS for a in ("dan", "pop-dan", "mdc-san_pop_dn")]),
     ("paper-coding", [f"{t}_mdc-san_{c}_dn" for t in TASKS for c in ("pop", "pop-det", "pop-uni", "pop-poi", "poi")]),
     ("paper-neuron", [f"{t}_mdc-san_pop_{n}" for t in TASKS for n in ("dn", "lif")]),
+    ("ilc-san", [f"{t}_{a}" for t in TASKS for a in ("lif-san_pop_lif", "mdc-san_pop_dn", "ilc-san_pop-det_lif")]),
 ])
 def test_shipped_grids_are_the_papers_experiments(grid, names):
     configurations = expand_grid(load_grid(grid))
     assert [c.name for c in configurations] == names
-    assert len(names) == {"paper-main": 12, "paper-coding": 20, "paper-neuron": 8}[grid]
+    assert len(names) == {"paper-main": 12, "paper-coding": 20, "paper-neuron": 8, "ilc-san": 12}[grid]
     for c in configurations:
         cfg = c.train
         assert (cfg.seeds, cfg.total_steps, cfg.eval_every, cfg.eval_episodes, cfg.start_steps) == \
@@ -71,7 +72,7 @@ def test_shipped_grids_are_the_papers_experiments(grid, names):
             assert cfg.coding is None and cfg.neuron is None
         else:
             assert c.name.endswith(f"_{cfg.coding}_{cfg.neuron}")
-    assert sorted(shipped_grids()) == ["paper-coding", "paper-main", "paper-neuron"]
+    assert sorted(shipped_grids()) == ["ilc-san", "paper-coding", "paper-main", "paper-neuron"]
 
 
 def test_grid_defaults_and_spiking_only_settings(tmp_path):
@@ -109,7 +110,7 @@ def test_grid_mistakes_are_explained(tmp_path, text, message):
 
 def test_unknown_grid_name_lists_the_shipped_ones(tmp_path, capsys):
     assert main(["experiment", str(tmp_path / "paper-mian"), "--dry-run"]) == 2
-    assert "paper-coding, paper-main, paper-neuron" in capsys.readouterr().err
+    assert "ilc-san, paper-coding, paper-main, paper-neuron" in capsys.readouterr().err
 
 
 def test_scaling_flags(tmp_path, capsys):

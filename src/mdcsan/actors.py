@@ -1,4 +1,6 @@
-"""The actors the paper compares: ``dan``, ``pop-dan``, ``mdc-san`` and ``lif-san``.
+"""The actors the paper compares: ``dan``, ``pop-dan``, ``mdc-san`` and ``lif-san``; and
+``ilc-san`` (Chen et al., IEEE TNNLS 2024), the spiking actor with intra-layer connections in its
+output populations and non-spiking output neurons.
 
 Every actor maps normalised observations ``[E, B, obs_dim]`` to actions ``[E, B, act_dim]`` in
 ``[-act_limit, act_limit]``, E = number of seeds (DESIGN.md section 4). Build them with
@@ -16,9 +18,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .coding import GroupDecoder, PopEncoder, check_coding, poisson_probability, spike_trains
-from .ensemble import EnsembleLinear, EnsembleMLP, seed_generators
-from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, run_layer_fast
+from .coding import (GroupDecoder, PopEncoder, check_coding, check_readout, integrator_voltages,
+                     poisson_probability, spike_trains, voltage_readout)
+from .ensemble import EnsembleLinear, EnsembleMLP, normal_, seed_generators, uniform_
+from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, recurrent_input, run_layer_fast
 
 
 class Actor(nn.Module, abc.ABC):
@@ -105,16 +108,117 @@ def _make_neuron(kind: str, size: int, gens, threshold, window, current_decay, v
     return LearnableDN(size, gens, current_decay, threshold, window)
 
 
+#: ILC-SAN's intra-layer connections of the output populations and its ablations (spec 1.3,
+#: popsan.py:228-257): name -> (weights, bias). Weights: ``full``, a J x J matrix per population
+#: (self and lateral connections); ``lateral``, the same with its diagonal fixed at zero by a mask;
+#: ``self``, one weight per neuron on its own previous spike; ``None``. Bias: the initialisation
+#: of the per-neuron bias beta, ``uniform`` (Conv1d's U(-1/sqrt(J), 1/sqrt(J))) or ``normal``
+#: (N(0, 1), as the original's vector ablations); ``None``.
+CONNECTIONS: dict[str, tuple[str | None, str | None]] = {
+    "none": (None, None),
+    "intra": ("full", "uniform"),
+    "no-bias": ("full", None),
+    "no-self": ("lateral", "uniform"),
+    "lateral": ("lateral", None),
+    "no-lateral": ("self", "normal"),
+    "self": ("self", None),
+    "bias": (None, "normal"),
+}
+
+
+class IntraLayer(nn.Module):
+    """Intra-layer connections of M output populations of J neurons (ILC-SAN, spec 1.3): the term
+
+        ``J_t = blockdiag(W) O_{t-1} + beta``,   ``O_0 = 0``,
+
+    added to the output layer's synaptic current at every step t = 1..T (at t = 1 only beta; the
+    spikes of step T are never fed back). Nothing crosses populations.
+
+    Parameters, by :data:`CONNECTIONS` kind, each with the seed axis first: ``weight``
+    ``[E, M, J, J]`` (``weight[e, m, j, k]``: from neuron k to neuron j of population m; PopSAN's
+    grouped-Conv1d weight ``[m * J + j, 0, k]``), U(-1/sqrt(J), 1/sqrt(J)), for ``full`` and
+    ``lateral`` weights; ``self_weight`` ``[E, 1, M * J]``, N(0, 1), for ``self``; ``bias``
+    ``[E, 1, M * J]``. ``lateral`` keeps the diagonal of ``weight`` at zero with a fixed mask
+    (a non-persistent buffer), applied at initialisation and in every pass, so the diagonal's
+    gradient is zero and the off-diagonal weights train. (The original code re-creates the masked
+    weight as a new parameter on every pass, which its optimiser never sees, so its ``no-self``
+    and ``lateral`` weights never train: spec section 8.1.)
+    """
+
+    def __init__(self, kind: str, groups: int, size: int, generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        if kind not in CONNECTIONS or kind == "none":
+            raise ValueError(f"unknown intra-layer connections {kind!r}; allowed: "
+                             f"{', '.join(k for k in CONNECTIONS if k != 'none')}")
+        weights, bias = CONNECTIONS[kind]
+        self.kind, self.groups, self.size = kind, groups, size
+        n, bound = groups * size, 1.0 / math.sqrt(size)
+        self.weight = self.self_weight = self.bias = None
+        mask = None
+        if weights in ("full", "lateral"):
+            w = uniform_((groups, size, size), bound, generators)
+            if weights == "lateral":
+                mask = 1.0 - torch.eye(size)
+                w = w * mask
+            self.weight = nn.Parameter(w)
+        elif weights == "self":
+            self.self_weight = nn.Parameter(normal_((1, n), 1.0, generators))
+        self.register_buffer("mask", mask, persistent=False)
+        if bias == "uniform":
+            self.bias = nn.Parameter(uniform_((1, n), bound, generators))
+        elif bias == "normal":
+            self.bias = nn.Parameter(normal_((1, n), 1.0, generators))
+
+    @property
+    def fan_out(self) -> int:
+        """Synapses one fed-back spike drives: J (full), J - 1 (lateral), 1 (self), 0 (bias only)."""
+        return {"full": self.size, "lateral": self.size - 1, "self": 1, None: 0}[CONNECTIONS[self.kind][0]]
+
+    def matrix(self) -> Tensor | None:
+        """The block-diagonal weights on the previous step's spikes, ``[E, M, J, J]`` (masked;
+        a diagonal for ``self``), or ``None`` when only the bias is there."""
+        if self.weight is not None:
+            return self.weight if self.mask is None else self.weight * self.mask
+        if self.self_weight is not None:
+            return torch.diag_embed(self.self_weight.reshape(-1, self.groups, self.size))
+        return None
+
+    def add_bias(self, syn: Tensor, constant: bool) -> Tensor:
+        """The synaptic input of every step (``[E, B, n]`` when ``constant``, else ``[E, T, B, n]``)
+        plus beta: the bias part of ``J_t``, the same at every step."""
+        if self.bias is None:
+            return syn
+        return syn + (self.bias if constant else self.bias.unsqueeze(1))
+
+    def current(self, spikes_prev: Tensor) -> Tensor:
+        """``J_t`` ``[E, B, n]`` from the previous step's spikes ``[E, B, n]``, term by term: the
+        step-by-step reference."""
+        out = torch.zeros_like(spikes_prev)
+        if self.weight is not None:
+            out = out + recurrent_input(spikes_prev, self.matrix())
+        if self.self_weight is not None:
+            out = out + self.self_weight * spikes_prev
+        if self.bias is not None:
+            out = out + self.bias
+        return out
+
+
 class SpikingActor(Actor):
-    """Population-coded spiking actor (MDC-SAN with DNs, PopSAN with LIF): encoder, input coding,
-    hidden spiking layers, an output population of ``act_dim * out_pop_size`` spiking neurons whose
-    firing rates over T steps feed the group decoder, then ``act_limit * tanh``.
+    """Population-coded spiking actor (MDC-SAN with DNs, PopSAN with LIF, ILC-SAN): encoder, input
+    coding, hidden spiking layers, an output population of ``act_dim * out_pop_size`` spiking
+    neurons, optionally with intra-layer connections (``connections``, :class:`IntraLayer`), whose
+    spikes feed the group decoder (``readout``, :data:`~mdcsan.coding.READOUTS`: their firing rates
+    over T, or each step's spikes into non-spiking integrator neurons whose voltage is read), then
+    ``act_limit * tanh``.
 
     The network is evaluated layer by layer over all T timesteps: layer l's synaptic input for all
     T steps is one batched matmul of layer l-1's spikes ``[E, T*B, n]``. This computes exactly the
     time-major loop of Algorithm 1 (:meth:`forward_stepwise`), since layer l at step t depends only
     on layer l-1 at step t and on its own state at t-1. With the ``pop`` coding the input is the same
-    at every step, so layer 1's synaptic input ``W1 A + b1`` is computed once.
+    at every step, so layer 1's synaptic input ``W1 A + b1`` is computed once. The intra-layer term
+    makes the output layer depend on its own spikes of step t-1: its bias beta, the same at every
+    step, is added to the layer's synaptic input of all T steps, and its weights act inside the
+    neuron chain (:func:`~mdcsan.neurons.run_layer_fast` with ``recurrent``).
     """
 
     name = "spiking"
@@ -125,8 +229,12 @@ class SpikingActor(Actor):
                  hidden_sizes: Sequence[int] = (256, 256), threshold: float = 0.5, window: float = 0.5,
                  current_decay: float = 0.5, voltage_decay: float = 0.75,
                  theta: Sequence[float] = THETA_STAR, det_threshold: float = 1.0,
-                 sigma_init: float = math.sqrt(0.15), mu_range: Sequence[float] = (-3.0, 3.0)):
+                 sigma_init: float = math.sqrt(0.15), mu_range: Sequence[float] = (-3.0, 3.0),
+                 connections: str = "none", readout: str = "rate", readout_decay: float = 1.0):
         check_coding(coding)
+        check_readout(readout)
+        if connections not in CONNECTIONS:
+            raise ValueError(f"unknown connections {connections!r}; allowed: {', '.join(CONNECTIONS)}")
         if neuron not in NEURON_KINDS:
             raise ValueError(f"unknown neuron {neuron!r}; allowed: {', '.join(NEURON_KINDS)}")
         if timesteps < 1:
@@ -136,8 +244,10 @@ class SpikingActor(Actor):
             "out_pop_size": out_pop_size, "hidden_sizes": list(hidden_sizes), "threshold": threshold,
             "window": window, "current_decay": current_decay, "voltage_decay": voltage_decay,
             "theta": [float(t) for t in theta], "det_threshold": det_threshold, "sigma_init": sigma_init,
-            "mu_range": list(mu_range)})
+            "mu_range": list(mu_range), "connections": connections, "readout": readout,
+            "readout_decay": readout_decay})
         self.coding, self.timesteps, self.det_threshold = coding, timesteps, det_threshold
+        self.readout, self.readout_decay = readout, float(readout_decay)
         gens = seed_generators(self.seeds, "actor")
         if coding == "poi":
             self.encoder = None
@@ -153,6 +263,13 @@ class SpikingActor(Actor):
             for n in sizes[1:]
         )
         self.layer_names = [f"hidden{i + 1}" for i in range(len(hidden_sizes))] + ["output"]
+        # drawn after every other parameter, so an actor without connections keeps its draws
+        self.intra = None if connections == "none" else IntraLayer(connections, act_dim, out_pop_size, gens)
+
+    @property
+    def feeds_back(self) -> bool:
+        """Whether output spikes are fed back through intra-layer weights (not just a bias)."""
+        return self.intra is not None and self.intra.fan_out > 0
 
     def stimulation(self, obs: Tensor) -> Tensor:
         """Encoder output ``[E, B, K]``: population activity, or firing probabilities for ``poi``."""
@@ -165,6 +282,14 @@ class SpikingActor(Actor):
         return spike_trains(a, self.coding, self.timesteps, self.det_threshold, generator)
 
     def forward_with_stats(self, obs, generator: torch.Generator | None = None):
+        z, stats = self.pre_action(obs, generator)
+        return self.act_limit * torch.tanh(z), stats
+
+    def pre_action(self, obs: Tensor,
+                   generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """The pre-tanh action ``[E, B, act_dim]`` and the firing rates ``{layer: [E, B]}`` of
+        :meth:`forward_with_stats`; with intra-layer weights and T > 1 also ``output_fed_back``,
+        the output rate over steps 1..T-1, whose spikes the weights feed back."""
         self.check_obs(obs)
         e, b, _ = obs.shape
         t = self.timesteps
@@ -179,31 +304,60 @@ class SpikingActor(Actor):
             stats["input"] = spikes.detach().mean(dim=(1, 3))
             syn = self.layers[0](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
             constant = False
+        recurrent = None
         for i, neuron in enumerate(self.neurons):
-            spikes = run_layer_fast(neuron, syn, t, constant)
+            if i + 1 == len(self.neurons) and self.intra is not None:
+                # J_t = W O_{t-1} + beta: beta joins the input of every step, W acts in the chain
+                syn, recurrent = self.intra.add_bias(syn, constant), self.intra.matrix()
+            spikes = run_layer_fast(neuron, syn, t, constant, recurrent)
             stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
                 syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
                 constant = False
-        fr = spikes.mean(dim=1)  # firing rate over T: [E, B, M * J_out]
-        return self.act_limit * torch.tanh(self.decoder(fr)), stats
+        if recurrent is not None and t > 1:
+            stats["output_fed_back"] = spikes[:, :-1].detach().mean(dim=(1, 3))
+        return self.decode(spikes), stats
+
+    def decode(self, spikes: Tensor) -> Tensor:
+        """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``:
+        ``rate``, the group decoder of the firing rates; otherwise the group decoder of each
+        step's spikes, ``I_t = D_m . O_t,m + d_m``, integrated by non-spiking neurons whose voltage
+        statistic is read (spec 1.4). With ``readout_decay`` 1 and ``last`` this is exactly T
+        times ``rate``'s value, computed from spike counts."""
+        if self.readout == "rate":
+            return self.decoder(spikes.mean(dim=1))  # firing rate over T: [E, B, M * J_out]
+        e, t, b, n = spikes.shape
+        currents = self.decoder(spikes.reshape(e, t * b, n)).view(e, t, b, -1)
+        return voltage_readout(integrator_voltages(currents, self.readout_decay), self.readout)
 
     def forward_stepwise(self, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Algorithm 1 literally: for each timestep, for each layer, ``W O + b`` then the neuron
-        step. The plain reference that :meth:`forward` is tested equal to."""
+        """Algorithm 1 literally (and spec section 9 for ILC-SAN): for each timestep, for each
+        layer, ``W O + b`` (the output layer plus ``J_t`` of its own spikes of step t-1) then the
+        neuron step; the integrator neurons' ``u = decay u + D . O + d`` after each step. The plain
+        reference that :meth:`forward` is tested equal to."""
         self.check_obs(obs)
         inputs = self.input_spikes(self.stimulation(obs), generator)
         states = [None] * len(self.layers)
-        count = 0.0
+        count, o_out, u, voltages = 0.0, None, 0.0, []
         for t in range(self.timesteps):
             o = inputs[:, t]
             for i, (layer, neuron) in enumerate(zip(self.layers, self.neurons)):
                 x = layer(o)
+                if i + 1 == len(self.layers) and self.intra is not None:
+                    x = x + self.intra.current(torch.zeros_like(x) if o_out is None else o_out)
                 if states[i] is None:
                     states[i] = neuron.initial_state(x)
                 o, states[i] = neuron.step(x, states[i])
+            o_out = o
             count = count + o
-        return self.act_limit * torch.tanh(self.decoder(count / self.timesteps))
+            if self.readout != "rate":
+                u = self.readout_decay * u + self.decoder(o)
+                voltages.append(u)
+        if self.readout == "rate":
+            z = self.decoder(count / self.timesteps)
+        else:
+            z = voltage_readout(torch.stack(voltages, dim=1), self.readout)
+        return self.act_limit * torch.tanh(z)
 
 
 class MDCSAN(SpikingActor):
@@ -221,15 +375,45 @@ class LIFSAN(SpikingActor):
         super().__init__(obs_dim, act_dim, act_limit, seeds, neuron=neuron, **options)
 
 
-ACTORS: dict[str, type[Actor]] = {"dan": DAN, "pop-dan": PopDAN, "mdc-san": MDCSAN, "lif-san": LIFSAN}
+class ILCSAN(SpikingActor):
+    """ILC-SAN (Chen et al., IEEE TNNLS 2024; spec sections 1 and 9): the spiking actor with its
+    defaults, ``pop-det`` coding with threshold 0.999, LIF neurons, intra-layer connections in the
+    output populations (``connections="intra"``, :class:`IntraLayer`) and the last voltage of
+    non-spiking integrator neurons as the pre-tanh action (``readout="last"``). Every other option
+    is the spiking actor's; ``connections`` takes the paper's ablations (:data:`CONNECTIONS`),
+    ``readout`` the others of :data:`~mdcsan.coding.READOUTS`, ``readout_decay`` the integrators'
+    leak (the original's ``v_decay``, 1 by default), ``neuron`` also ``dn``.
+
+    The encoder's spikes pass gradients straight through, ``dI_t/dA = 1`` at every step. The
+    original, whose pseudo-neurons' reset is not detached, gives ``1 + 0.001 (1 + ... + 0.001^(t-2))``
+    at step t, within 0.1% of it (spec 1.1); the SpikingJelly port detaches the reset (spec 10),
+    which with the same straight-through spike would give ``t``.
+
+    With ``pop-det`` coding no layer multiplies a float by a weight at inference: every layer,
+    the intra-layer term and the readout are driven by spikes; the encoder's Gaussians are the only
+    multiply-accumulates (``mdcsan energy``)."""
+
+    name = "ilc-san"
+
+    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), coding: str = "pop-det", neuron: str = "lif",
+                 det_threshold: float = 0.999, connections: str = "intra", readout: str = "last", **options):
+        super().__init__(obs_dim, act_dim, act_limit, seeds, coding=coding, neuron=neuron,
+                         det_threshold=det_threshold, connections=connections, readout=readout, **options)
+
+
+ACTORS: dict[str, type[Actor]] = {"dan": DAN, "pop-dan": PopDAN, "mdc-san": MDCSAN, "lif-san": LIFSAN,
+                                  "ilc-san": ILCSAN}
 
 
 def actor_options(name: str) -> set[str]:
-    """The option names ``make_actor(name, ...)`` accepts."""
+    """The option names ``make_actor(name, ...)`` accepts: a spiking actor's own and those of
+    :class:`SpikingActor`."""
     cls = ACTORS[name]
-    target = SpikingActor if issubclass(cls, SpikingActor) else cls
+    targets = [cls, SpikingActor] if issubclass(cls, SpikingActor) else [cls]
     fixed = {"self", "obs_dim", "act_dim", "act_limit", "seeds"}
-    return set(inspect.signature(target.__init__).parameters) - fixed
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return {p.name for klass in targets for p in inspect.signature(klass.__init__).parameters.values()
+            if p.kind in named} - fixed
 
 
 def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
@@ -239,7 +423,8 @@ def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, se
     Member k of an E-seed actor has exactly the initial parameters of a one-seed actor built with
     ``seeds=(seeds[k],)``. ``options`` are the actor's constructor arguments (for spiking actors:
     ``coding``, ``neuron``, ``timesteps``, ``pop_size``, ``out_pop_size``, ``hidden_sizes``,
-    ``threshold``, ``window``, ``current_decay``, ``voltage_decay``, ``theta``, ``det_threshold``).
+    ``threshold``, ``window``, ``current_decay``, ``voltage_decay``, ``theta``, ``det_threshold``,
+    ``connections``, ``readout``, ``readout_decay``).
     """
     if name not in ACTORS:
         raise ValueError(f"unknown actor {name!r}; allowed: {', '.join(ACTORS)}")

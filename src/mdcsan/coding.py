@@ -1,4 +1,5 @@
-"""Population encoder, the paper's five input codings, and the group decoder.
+"""Population encoder, the paper's five input codings, the group decoder and the readouts of
+the output populations (firing rate, or ILC-SAN's non-spiking integrator neurons).
 
 Shapes: E seeds, B batch, N state dimensions, J neurons per population, K = N * J encoder outputs
 (observation-major: index ``i * J + j``), T timesteps, M action dimensions.
@@ -15,12 +16,25 @@ from torch import Tensor, nn
 from .ensemble import uniform_
 
 CODINGS = ("pop", "pop-det", "pop-uni", "pop-poi", "poi")
+#: How the output populations' spikes become the pre-tanh action: ``rate``, the group decoder of
+#: the firing rates over T (PopSAN, MDC-SAN; ILC-SAN's ``fr-mlp``); or the membrane voltage of one
+#: non-spiking integrator neuron per action dimension fed by the group decoder of each step's spikes
+#: (ILC-SAN, spec 1.4): ``last`` (``last-mem``, its voltage after step T), ``mean`` (``mean-mem``,
+#: its mean over the T steps), ``signed-max`` (ILC-SAN's ``max-mem``, SpikingJelly's
+#: ``max-abs-mem``: the voltage of largest magnitude over the T steps, with its sign).
+READOUTS = ("rate", "last", "mean", "signed-max")
 
 
 def check_coding(coding: str) -> str:
     if coding not in CODINGS:
         raise ValueError(f"unknown coding {coding!r}; allowed: {', '.join(CODINGS)}")
     return coding
+
+
+def check_readout(readout: str) -> str:
+    if readout not in READOUTS:
+        raise ValueError(f"unknown readout {readout!r}; allowed: {', '.join(READOUTS)}")
+    return readout
 
 
 class PopEncoder(nn.Module):
@@ -115,3 +129,32 @@ class GroupDecoder(nn.Module):
         e, b, _ = fr.shape
         groups = fr.reshape(e, b, self.act_dim, self.group_size)
         return (groups * self.weight.unsqueeze(1)).sum(-1) + self.bias
+
+
+def integrator_voltages(currents: Tensor, decay: float = 1.0) -> Tensor:
+    """Membrane voltages of non-spiking integrator neurons (spec 1.4): ``u_0 = 0``,
+    ``u_t = decay * u_{t-1} + I_t``, no threshold, no reset. ``currents`` ``I`` ``[E, T, B, M]``
+    -> ``u`` ``[E, T, B, M]``. ``decay`` 1 (ILC-SAN's default ``v_decay``) is a pure integrator,
+    ``u_t = I_1 + ... + I_t``."""
+    if decay == 1.0:
+        return torch.cumsum(currents, dim=1)
+    u, out = torch.zeros_like(currents[:, 0]), []
+    for t in range(currents.shape[1]):
+        u = decay * u + currents[:, t]
+        out.append(u)
+    return torch.stack(out, dim=1)
+
+
+def voltage_readout(u: Tensor, readout: str) -> Tensor:
+    """The statistic of the integrator voltages ``u`` ``[E, T, B, M]`` that a voltage readout
+    (:data:`READOUTS`, spec 1.4) takes as the pre-tanh action ``[E, B, M]``: ``last`` ``u_T``,
+    ``mean`` the mean over t, ``signed-max`` the ``u_t`` of largest ``|u_t|`` (the first such t),
+    sign kept; its gradient reaches that step only."""
+    if readout == "last":
+        return u[:, -1]
+    if readout == "mean":
+        return u.mean(dim=1)
+    if readout == "signed-max":
+        return torch.gather(u, 1, u.abs().argmax(dim=1, keepdim=True)).squeeze(1)
+    raise ValueError(f"{readout!r} is not a voltage readout; voltage readouts: "
+                     f"{', '.join(r for r in READOUTS if r != 'rate')}")

@@ -30,6 +30,11 @@ def uniform_(shape: Sequence[int], bound: float, generators: Sequence[torch.Gene
     return torch.stack([(torch.rand(*shape, generator=g) * 2 - 1) * bound for g in generators])
 
 
+def normal_(shape: Sequence[int], std: float, generators: Sequence[torch.Generator]) -> Tensor:
+    """``[E, *shape]`` drawn from N(0, std^2), member k from ``generators[k]``."""
+    return torch.stack([torch.randn(*shape, generator=g) * std for g in generators])
+
+
 class _ReLU(torch.autograd.Function):
     """ReLU whose backward multiplies by ``sign(y)`` of its saved output ``y`` (1 where y > 0, else
     0): the same gradient as ``torch.relu``'s, up to the sign of zeros (and NaN where an infinite

@@ -73,7 +73,7 @@ GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "tr
 #: Training settings that the grid's axes set; they cannot appear in ``[train]``.
 AXIS_SETTINGS = ("env", "actor", "coding", "neuron")
 #: Training settings of spiking actors only; dropped for the other actors.
-SPIKING_SETTINGS = ("timesteps", "dn_theta", "det_threshold")
+SPIKING_SETTINGS = ("timesteps", "dn_theta", "det_threshold", "connections", "readout")
 #: What a run folder needs: ``start`` a new run, ``restart`` one that never reached its first
 #: checkpoint, ``resume`` from the checkpoint, ``skip`` a finished run, or nothing because of a
 #: ``conflict`` (the folder holds something else).

@@ -187,22 +187,60 @@ class LearnableDN(DN):
         return self.theta_param.transpose(0, 1).unsqueeze(2)
 
 
-def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
+def recurrent_input(spikes: Tensor, weight: Tensor) -> Tensor:
+    """The intra-layer term of block-diagonal recurrent weights on a layer's spikes: populations of
+    J neurons, each connected only within itself (ILC-SAN's intra-layer connections, spec 1.3).
+
+    ``spikes [E, B, n]`` with ``n = G * J`` (neuron ``g * J + k`` is neuron k of population g),
+    ``weight [E, G, J, J]`` with ``weight[e, g, j, k]`` the connection from neuron k to neuron j
+    of population g. Returns ``[E, B, n]``: ``sum_k weight[e, g, j, k] * spikes[e, b, g * J + k]``.
+    """
+    e, b, n = spikes.shape
+    g, j = weight.shape[1], weight.shape[2]
+    # a product and a sum rather than einsum: they stay in the weights' precision under bf16
+    # autocast (neuron state is fp32) and TorchInductor fuses them into the neuron step's loop
+    return (spikes.reshape(e, b, g, 1, j) * weight.unsqueeze(1)).sum(-1).reshape(e, b, n)
+
+
+def _recurrent_input_t(grad: Tensor, weight: Tensor) -> Tensor:
+    """The adjoint of :func:`recurrent_input` with respect to its spikes: ``weight^T grad``,
+    ``grad [E, B, n]`` -> ``[E, B, n]``."""
+    e, b, n = grad.shape
+    g, j = weight.shape[1], weight.shape[2]
+    return (grad.reshape(e, b, g, j, 1) * weight.unsqueeze(1)).sum(-2).reshape(e, b, n)
+
+
+def _recurrent_weight_grad(grad: Tensor, spikes: Tensor, groups: int) -> Tensor:
+    """The adjoint of :func:`recurrent_input` with respect to its weight, summed over the batch:
+    ``grad [E, B, n]`` (of the term), ``spikes [E, B, n]`` (its input) -> ``[E, G, J, J]``."""
+    e, b, n = grad.shape
+    j = n // groups
+    return (grad.reshape(e, b, groups, j, 1) * spikes.reshape(e, b, groups, 1, j)).sum(1)
+
+
+def run_layer(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
+              recurrent: Tensor | None = None) -> Tensor:
     """Spikes ``[E, T, B, n]`` of one layer of neurons over ``timesteps`` steps from zero state,
     given its synaptic input: ``[E, B, n]`` (the same at every step) when ``constant``, else
-    ``[E, T, B, n]``. Autograd through every step: the plain reference that
-    :func:`run_layer_fast` is tested equal to."""
-    return _chain(neuron, syn, timesteps, constant)[0]
+    ``[E, T, B, n]``. ``recurrent`` (``[E, G, J, J]``, optional): block-diagonal weights through
+    which the layer's own spikes of step t-1 add :func:`recurrent_input` to the input of step t
+    (nothing at the first step, whose previous spikes are zero; the spikes of the last step are
+    never fed back). Autograd through every step: the plain reference that :func:`run_layer_fast`
+    is tested equal to."""
+    return _chain(neuron, syn, timesteps, constant, recurrent=recurrent)[0]
 
 
 def _chain(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
-           surrogate: bool = True) -> tuple[Tensor, list]:
+           surrogate: bool = True, recurrent: Tensor | None = None) -> tuple[Tensor, list]:
     """:func:`run_layer`'s spikes ``[E, T, B, n]`` and the neuron state after every step
     (``surrogate``: as in :func:`spike`)."""
     state = neuron.initial_state(syn if constant else syn[:, 0])
     out, states = [], []
     for t in range(timesteps):
-        o, state = neuron.step(syn if constant else syn[:, t], state, surrogate)
+        x = syn if constant else syn[:, t]
+        if recurrent is not None and t > 0:
+            x = x + recurrent_input(state.spikes, recurrent)
+        o, state = neuron.step(x, state, surrogate)
         out.append(o)
         states.append(state)
     return torch.stack(out, dim=1), states
@@ -221,39 +259,46 @@ class _DNChain(torch.autograd.Function):
     ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand, so that nothing else is stored or
     re-read (the autograd version saves a dozen tensors per step).
 
+    With ``recurrent`` weights (:func:`run_layer`), the spikes O_t also enter step t+1's input
+    through :func:`recurrent_input`, so their adjoint gains ``W^T dL/dC_{t+1}``, and the weights'
+    gradient is ``sum_t dL/dC_t O_{t-1}^T`` (per population, summed over the batch); the spikes of
+    step t-1 are recomputed from its V.
+
     Forward returns ``(spikes, V of every step, U of every step or None)``, the last two only for
     the backward pass (non-differentiable): saving them in ``setup_context`` rather than in
     ``forward`` is what lets ``torch.func`` transform the chain (:meth:`TD3.compile`)."""
 
     @staticmethod
-    def forward(syn, theta_t, neuron, timesteps, constant):
-        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False)
+    def forward(syn, theta_t, recurrent, neuron, timesteps, constant):
+        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False, recurrent=recurrent)
         # U enters the backward pass only through the gradients of a learnable theta
         u_all = torch.stack([s.u for s in states], dim=1) if theta_t is not None else None
         return spikes, torch.stack([s.v for s in states], dim=1), u_all
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        _, theta_t, neuron, timesteps, constant = inputs
+        _, theta_t, recurrent, neuron, timesteps, constant = inputs
         _, v_all, u_all = output
         ctx.mark_non_differentiable(*(x for x in (v_all, u_all) if x is not None))
-        ctx.save_for_backward(v_all, u_all, theta_t)
+        ctx.save_for_backward(v_all, u_all, theta_t, recurrent)
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
 
     @staticmethod
     def backward(ctx, grad_out, _grad_v, _grad_u):
-        v_all, u_all, theta_t = ctx.saved_tensors
+        v_all, u_all, theta_t, recurrent = ctx.saved_tensors
         neuron, constant = ctx.neuron, ctx.constant
         tv, tu, tr, ts = neuron.thetas() if theta_t is None else theta_t
         th, win, d = neuron.threshold, neuron.window, neuron.current_decay
         gvr_next = gur_next = gc_next = 0.0  # adjoints of step t+1's vr, ur and c
-        grads, dtheta = [], [0.0, 0.0, 0.0, 0.0]
+        grads, dtheta, grad_rec = [], [0.0, 0.0, 0.0, 0.0], None
         for t in reversed(range(ctx.timesteps)):
             v = v_all[:, t]
             o = (v > th).to(v.dtype)
             z = ((v - th).abs() < win).to(v.dtype)
             # O_t, V_t, U_t feed step t+1's reset: vr' = V (1 - O) + O theta_r, ur' = U + O theta_s
             go = grad_out[:, t] + gvr_next * (tr - v) + gur_next * ts
+            if recurrent is not None and t + 1 < ctx.timesteps:
+                go = go + _recurrent_input_t(gc_next, recurrent)  # O_t enters C_{t+1}
             gv = go * z + gvr_next * (1.0 - o)
             gu = gur_next
             if t > 0:
@@ -265,8 +310,11 @@ class _DNChain(torch.autograd.Function):
             # V = vr + (vr^2 - vr - ur + C), U = ur + (theta_v vr - theta_u ur)   (Eqs. 7-8)
             gvr = gv * (2.0 * vr) + gu * tv
             gur = gu * (1.0 - tu) - gv
-            gc = gv + d * gc_next  # C_t = d_c C_{t-1} + x_t
+            gc = gv + d * gc_next  # C_t = d_c C_{t-1} + x_t (+ W O_{t-1})
             grads.append(gc)
+            if recurrent is not None and t > 0:
+                g = _recurrent_weight_grad(gc, o_prev, recurrent.shape[1])
+                grad_rec = g if grad_rec is None else grad_rec + g
             if theta_t is not None:
                 ur = u_all[:, t - 1] + o_prev * ts if t > 0 else torch.zeros_like(v)
                 for i, g in enumerate((gu * vr, -gu * ur, gvr * o_prev, gur * o_prev)):
@@ -275,54 +323,72 @@ class _DNChain(torch.autograd.Function):
         grad_theta = None
         if theta_t is not None and ctx.needs_input_grad[1]:
             grad_theta = torch.stack([g.sum_to_size(theta_t.shape[1:]) for g in dtheta])
-        return _input_grad(grads, constant), grad_theta, None, None, None
+        grad_rec = _recurrent_grad(grad_rec, recurrent, ctx.needs_input_grad[2])
+        return _input_grad(grads, constant), grad_theta, grad_rec, None, None, None
 
 
 class _LIFChain(torch.autograd.Function):
     """T steps of :func:`lif_step` from zero state, returning the spikes and V of every step (for
-    the backward pass only); backward by the hand-derived reverse-time recursion (see
-    :class:`_DNChain`)."""
+    the backward pass only); backward by the hand-derived reverse-time recursion, with the
+    ``recurrent`` weights as in :class:`_DNChain`."""
 
     @staticmethod
-    def forward(syn, neuron, timesteps, constant):
-        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False)
+    def forward(syn, recurrent, neuron, timesteps, constant):
+        spikes, states = _chain(neuron, syn, timesteps, constant, surrogate=False, recurrent=recurrent)
         return spikes, torch.stack([s.v for s in states], dim=1)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        _, neuron, timesteps, constant = inputs
+        _, recurrent, neuron, timesteps, constant = inputs
         ctx.mark_non_differentiable(output[1])
-        ctx.save_for_backward(output[1])
+        ctx.save_for_backward(output[1], recurrent)
         ctx.neuron, ctx.timesteps, ctx.constant = neuron, timesteps, constant
 
     @staticmethod
     def backward(ctx, grad_out, _grad_v):
-        (v_all,) = ctx.saved_tensors
+        v_all, recurrent = ctx.saved_tensors
         n = ctx.neuron
         th, win, dc, dv = n.threshold, n.window, n.current_decay, n.voltage_decay
         gv_next = gc_next = 0.0
-        grads = []
+        grads, grad_rec = [], None
         for t in reversed(range(ctx.timesteps)):
             v = v_all[:, t]
             o = (v > th).to(v.dtype)
             z = ((v - th).abs() < win).to(v.dtype)
-            # step t+1: V' = d_v V (1 - O) + C'
+            # step t+1: V' = d_v V (1 - O) + C', C' = d_c C + x' (+ W O)
             go = grad_out[:, t] - gv_next * dv * v
+            if recurrent is not None and t + 1 < ctx.timesteps:
+                go = go + _recurrent_input_t(gc_next, recurrent)
             gv = go * z + gv_next * dv * (1.0 - o)
             gc = gv + dc * gc_next
             grads.append(gc)
+            if recurrent is not None and t > 0:
+                g = _recurrent_weight_grad(gc, (v_all[:, t - 1] > th).to(v.dtype), recurrent.shape[1])
+                grad_rec = g if grad_rec is None else grad_rec + g
             gv_next, gc_next = gv, gc
-        return _input_grad(grads, ctx.constant), None, None, None
+        grad_rec = _recurrent_grad(grad_rec, recurrent, ctx.needs_input_grad[1])
+        return _input_grad(grads, ctx.constant), grad_rec, None, None, None
 
 
-def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool) -> Tensor:
+def _recurrent_grad(grad: Tensor | None, recurrent: Tensor | None, needed: bool) -> Tensor | None:
+    """The recurrent weights' gradient as a chain's backward returns it: ``None`` where there are
+    no such weights or no gradient is asked for; zeros for a one-step chain (nothing fed back)."""
+    if recurrent is None or not needed:
+        return None
+    return torch.zeros_like(recurrent) if grad is None else grad
+
+
+def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
+                   recurrent: Tensor | None = None) -> Tensor:
     """:func:`run_layer` with a hand-derived backward pass that stores only the membrane potential
-    V of each step (and U for learnable DNs): the same spikes, the same gradients (tested), a
-    fraction of the memory traffic. The training path of the spiking actors."""
+    V of each step (and U for learnable DNs): the same spikes, the same gradients (tested, with
+    and without ``recurrent`` weights, whose gradient it returns too), a fraction of the memory
+    traffic. The training path of the spiking actors."""
     if neuron.kind == "lif":
-        return _LIFChain.apply(syn, neuron, timesteps, constant)[0]
+        return _LIFChain.apply(syn, recurrent, neuron, timesteps, constant)[0]
     theta = neuron.thetas()
-    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, neuron, timesteps, constant)[0]
+    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, recurrent, neuron, timesteps,
+                          constant)[0]
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:

@@ -34,7 +34,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .actors import ACTORS, SpikingActor, make_actor, select_member
+from .actors import ACTORS, CONNECTIONS, SpikingActor, make_actor, select_member
+from .coding import READOUTS
 from .critics import TwinCritic
 from .envs import get_env_state, make_envs, reset_all, set_env_state
 from .errors import UserError
@@ -88,6 +89,8 @@ class TrainConfig:
     timesteps: int | None = None
     dn_theta: str | None = None
     det_threshold: float | None = None
+    connections: str | None = None
+    readout: str | None = None
     batch_size: int = 100
     buffer_size: int = 1_000_000
     gamma: float = 0.99
@@ -147,6 +150,10 @@ class TrainConfig:
             raise UserError(f"unknown --protocol {self.protocol!r}; choose one of: {', '.join(PROTOCOLS)}")
         if self.det_threshold is not None and self.det_threshold <= 0:
             raise UserError(f"--det-threshold must be positive, got {self.det_threshold}")
+        if self.connections is not None and self.connections not in CONNECTIONS:
+            raise UserError(f"unknown --connections {self.connections!r}; choose one of: {', '.join(CONNECTIONS)}")
+        if self.readout is not None and self.readout not in READOUTS:
+            raise UserError(f"unknown --readout {self.readout!r}; choose one of: {', '.join(READOUTS)}")
         if self.precision not in PRECISIONS:
             raise UserError(f"unknown --precision {self.precision!r}; choose one of: {', '.join(PRECISIONS)}")
         if self.checkpoint_every is not None and self.checkpoint_every <= 0:
@@ -171,15 +178,16 @@ class TrainConfig:
             torch.device(self.device)
         except RuntimeError:
             raise UserError(f"--device {self.device!r} is not a device PyTorch knows; use cpu or cuda") from None
-        spiking_only = (self.coding, self.neuron, self.timesteps, self.dn_theta, self.det_threshold)
+        spiking_only = (self.coding, self.neuron, self.timesteps, self.dn_theta, self.det_threshold,
+                        self.connections, self.readout)
         if self.actor in ("dan", "pop-dan") and any(v is not None for v in spiking_only):
-            raise UserError(f"--coding, --neuron, --timesteps, --dn-theta and --det-threshold apply to spiking "
-                            f"actors (mdc-san, lif-san), not to {self.actor}")
+            raise UserError(f"--coding, --neuron, --timesteps, --dn-theta, --det-threshold, --connections and "
+                            f"--readout apply to spiking actors (mdc-san, lif-san, ilc-san), not to {self.actor}")
 
     def actor_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
         opts: dict[str, Any] = {}
-        for name in ("coding", "neuron", "timesteps", "det_threshold"):
+        for name in ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout"):
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
         if self.dn_theta is not None:
@@ -768,7 +776,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timesteps", type=int, help="spike timesteps T of a spiking actor (default 5)")
     p.add_argument("--dn-theta", help="theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*")
     p.add_argument("--det-threshold", type=float,
-                   help="threshold of the pop-det coding's pseudo-neurons (default 1.0; PopSAN: 0.999)")
+                   help="threshold of the pop-det coding's pseudo-neurons (default 1.0, ilc-san 0.999; "
+                   "PopSAN: 0.999)")
+    p.add_argument("--connections", choices=list(CONNECTIONS),
+                   help="intra-layer connections of a spiking actor's output populations (ILC-SAN's and its "
+                   "ablations): intra (J x J weights per population and a bias), none, no-bias, no-self and lateral "
+                   "(the diagonal masked), no-lateral and self (one weight per neuron), bias (default: none, "
+                   "ilc-san intra)")
+    p.add_argument("--readout", choices=list(READOUTS),
+                   help="how a spiking actor reads its output populations: rate (firing rates, group decoder), or "
+                   "the voltage of non-spiking integrator neurons: last, mean, signed-max (largest magnitude, "
+                   "sign kept) (default: rate, ilc-san last)")
     p.add_argument("--batch-size", type=int, help=f"minibatch per seed (default {d.batch_size})")
     p.add_argument("--buffer-size", type=int, help=f"replay capacity per seed (default {d.buffer_size})")
     p.add_argument("--gamma", type=float, help=f"discount (default {d.gamma})")

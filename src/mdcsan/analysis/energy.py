@@ -13,7 +13,15 @@ actor, one pass for an MLP):
 - **Encoder** (population actors): one MAC per Gaussian activation, ``N * J`` (its ``exp`` is not
   costed separately); ``poi``: one MAC per state dimension for the linear map onto [0, 1].
 - **Decoder** (population actors): one MAC per output neuron, ``M * J_out``, for
-  ``a_m = w_m . fr_m + b_m``.
+  ``a_m = w_m . fr_m + b_m`` (the ``rate`` readout). A voltage readout (ILC-SAN's non-spiking
+  output neurons, ``u_t = u_{t-1} + w_m . O_t,m + b_m``) is driven by the output spikes instead:
+  one AC per output spike, ``rate_output * M * J_out * T``, reported as ``decoder_ac``.
+- **Intra-layer connections** (ILC-SAN's output populations): the output spikes of steps 1..T-1
+  are fed back to the next step, each to the neurons of its population it connects to (J_out with
+  a full matrix, J_out - 1 without self-connections, 1 with self-connections only):
+  ``rate_output_fed_back * M * J_out * (T - 1) * fan_out`` ACs, reported as ``intra_ac``
+  (``output_fed_back`` is the output rate over steps 1..T-1, recorded in ``firing_rates.csv``).
+  An ILC-SAN actor with ``pop-det`` coding thus has no MAC but its encoder's.
 
 Not counted, for every actor alike: biases, activation functions (ReLU, tanh), neuron state
 updates (including the ``pop-det`` coder's pseudo-voltage), random numbers of the stochastic
@@ -44,8 +52,8 @@ E_MAC_PJ = 4.6
 #: Columns of the energy table, in order (``rate_*`` are the firing rates the counts come from).
 TABLE_FIELDS = (
     "seed", "step", "actor", "coding", "timesteps",
-    "rate_input", "rate_hidden1", "rate_hidden2", "rate_output",
-    "encoder_mac", "synaptic_ac", "synaptic_mac", "synaptic_mac_naive", "decoder_mac",
+    "rate_input", "rate_hidden1", "rate_hidden2", "rate_output", "rate_output_fed_back",
+    "encoder_mac", "synaptic_ac", "synaptic_mac", "synaptic_mac_naive", "intra_ac", "decoder_ac", "decoder_mac",
     "ac", "mac", "mac_naive", "energy_pj", "energy_naive_pj",
     "dan_mac", "dan_energy_pj", "pop_dan_mac", "pop_dan_energy_pj",
     "dan_over_actor", "pop_dan_over_actor",
@@ -94,13 +102,16 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
 
     ``rates`` (spiking actors only) maps each layer whose spikes feed a dense layer to its firing
     rate, the mean spikes per neuron and timestep: ``"input"`` (spiking codings, not ``pop``) and
-    every hidden layer (``"hidden1"``, ``"hidden2"``); other entries are ignored. A layer of n
-    neurons at rate r emits ``r * n * T`` spikes per action.
+    every hidden layer (``"hidden1"``, ``"hidden2"``); with a voltage readout also ``"output"``,
+    with intra-layer weights (and T > 1) ``"output_fed_back"``; other entries are ignored. A layer
+    of n neurons at rate r emits ``r * n * T`` spikes per action.
 
     Returns a flat dict: ``actor``, ``timesteps`` (1 for MLPs), ``encoder_mac``, ``synaptic_ac``,
-    ``synaptic_mac``, ``synaptic_mac_naive``, ``decoder_mac``, the totals ``ac``, ``mac``,
-    ``mac_naive`` and ``energy_pj``, ``energy_naive_pj`` (see the module docstring).
+    ``synaptic_mac``, ``synaptic_mac_naive``, ``intra_ac``, ``decoder_ac``, ``decoder_mac``, the
+    totals ``ac``, ``mac``, ``mac_naive`` and ``energy_pj``, ``energy_naive_pj`` (see the module
+    docstring).
     """
+    intra_ac = decoder_ac = 0.0
     if isinstance(actor, SpikingActor):
         t = actor.timesteps
         sizes = _layer_sizes(actor.layers)
@@ -108,23 +119,31 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
         analog = {"input"} if actor.coding == "pop" else set()
         rates = dict(rates or {})
         needed = [name for name in presynaptic if name not in analog]
+        voltage = actor.readout != "rate"
+        fed_back = actor.feeds_back and t > 1
+        needed += ["output"] * voltage + ["output_fed_back"] * fed_back
         missing = [name for name in needed if name not in rates]
         if missing:
-            raise UserError(f"{actor.name} with the {actor.coding!r} coding needs the firing rates of "
+            raise UserError(f"{actor.name} with the {actor.coding!r} coding"
+                            f"{' and a voltage readout' if voltage else ''}"
+                            f"{' and intra-layer weights' if fed_back else ''} needs the firing rates of "
                             f"{', '.join(missing)}; give a rate for each of {', '.join(needed)}")
-        spikes: list[float | None] = []
-        for name, (n_in, _) in zip(presynaptic, sizes):
-            if name in analog:
-                spikes.append(None)
-                continue
+        for name in needed:
             rate = float(rates[name])
             if not 0.0 <= rate <= 1.0:
                 raise UserError(f"firing rate of {name} must lie in [0, 1] (spikes per neuron and "
                                 f"timestep), got {rate}")
-            spikes.append(rate * n_in * t)
+        spikes = [None if name in analog else float(rates[name]) * n_in * t
+                  for name, (n_in, _) in zip(presynaptic, sizes)]
         synaptic = count_ops(sizes, spikes, t)
         encoder = actor.obs_dim if actor.encoder is None else actor.obs_dim * actor.encoder.pop_size
-        decoder = actor.act_dim * actor.decoder.group_size
+        n_out = actor.act_dim * actor.decoder.group_size
+        if fed_back:  # spikes of steps 1..T-1 to fan_out neurons of their population each
+            intra_ac = float(rates["output_fed_back"]) * n_out * (t - 1) * actor.intra.fan_out
+        if voltage:  # one accumulate into its integrator neuron per output spike
+            decoder_ac, decoder = float(rates["output"]) * n_out * t, 0
+        else:
+            decoder = n_out
     elif isinstance(actor, PopDAN):
         t = 1
         synaptic = count_ops(_layer_sizes(actor.mlp.layers), [None] * len(actor.mlp.layers))
@@ -138,12 +157,13 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
         raise TypeError(f"no operation count for actor {type(actor).__name__}")
     mac = encoder + synaptic["mac"] + decoder
     mac_naive = encoder + synaptic["mac_naive"] + decoder
+    ac = synaptic["ac"] + intra_ac + decoder_ac
     return {
         "actor": actor.name, "timesteps": t,
         "encoder_mac": float(encoder), "synaptic_ac": synaptic["ac"], "synaptic_mac": synaptic["mac"],
-        "synaptic_mac_naive": synaptic["mac_naive"], "decoder_mac": float(decoder),
-        "ac": synaptic["ac"], "mac": float(mac), "mac_naive": float(mac_naive),
-        "energy_pj": energy_pj(synaptic["ac"], mac), "energy_naive_pj": energy_pj(synaptic["ac"], mac_naive),
+        "synaptic_mac_naive": synaptic["mac_naive"], "intra_ac": intra_ac, "decoder_ac": decoder_ac,
+        "decoder_mac": float(decoder), "ac": ac, "mac": float(mac), "mac_naive": float(mac_naive),
+        "energy_pj": energy_pj(ac, mac), "energy_naive_pj": energy_pj(ac, mac_naive),
     }
 
 
@@ -201,7 +221,7 @@ def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
         raise UserError(f"cannot rebuild the actor of {run_dir / 'config.json'}: {err}") from err
     if not isinstance(actor, SpikingActor):
         raise UserError(f"{run_dir} holds a {name!r} run, which does not spike; `mdcsan energy` compares a "
-                        "spiking run (mdc-san, lif-san) with dan and pop-dan: pass a spiking run folder")
+                        "spiking run (mdc-san, lif-san, ilc-san) with dan and pop-dan: pass a spiking run folder")
     hidden = actor.options["hidden_sizes"]
     dan = actor_ops(make_actor("dan", obs_dim, act_dim, hidden_sizes=hidden))
     pop_dan = actor_ops(make_actor("pop-dan", obs_dim, act_dim, hidden_sizes=hidden,
@@ -210,7 +230,8 @@ def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
     for seed, (step, rates) in _last_rates(run_dir / "firing_rates.csv", [int(s) for s in config["seeds"]]).items():
         ops = actor_ops(actor, rates)
         row: dict[str, Any] = {"seed": seed, "step": step, "coding": actor.coding}
-        row.update({f"rate_{layer}": rates.get(layer) for layer in ("input", "hidden1", "hidden2", "output")})
+        row.update({f"rate_{layer}": rates.get(layer)
+                    for layer in ("input", "hidden1", "hidden2", "output", "output_fed_back")})
         row.update(ops)
         row.update({"dan_mac": dan["mac"], "dan_energy_pj": dan["energy_pj"], "pop_dan_mac": pop_dan["mac"],
                     "pop_dan_energy_pj": pop_dan["energy_pj"],
@@ -258,11 +279,12 @@ def plot(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
 
 
 def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The table as aligned text: per seed, the spiking actor's ACs, MACs and energy (nJ) against
-    pop-dan and dan."""
-    header = ["seed", "step", "AC", "MAC", "MAC naive", "energy nJ", "pop-dan nJ", "dan nJ",
+    """The table as aligned text: per seed, the spiking actor's ACs, MACs (and how many of them are
+    the encoder's) and energy (nJ) against pop-dan and dan."""
+    header = ["seed", "step", "AC", "MAC", "of which encoder", "MAC naive", "energy nJ", "pop-dan nJ", "dan nJ",
               "pop-dan/actor", "dan/actor"]
-    body = [[str(r["seed"]), str(r["step"]), f"{r['ac']:.0f}", f"{r['mac']:.0f}", f"{r['mac_naive']:.0f}",
+    body = [[str(r["seed"]), str(r["step"]), f"{r['ac']:.0f}", f"{r['mac']:.0f}", f"{r['encoder_mac']:.0f}",
+             f"{r['mac_naive']:.0f}",
              f"{r['energy_pj'] / 1e3:.2f}", f"{r['pop_dan_energy_pj'] / 1e3:.2f}", f"{r['dan_energy_pj'] / 1e3:.2f}",
              f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}"] for r in rows]
     widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
