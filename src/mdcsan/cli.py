@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "mdcsan.train",
     "mdcsan.evaluate",
     "mdcsan.popsan",
+    "mdcsan.nir_export",
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
     "mdcsan.analysis.energy",
