@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import fcntl
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv")
 
@@ -56,6 +58,13 @@ SUITES = {
         "mdc-san-obs-running": ["--actor", "mdc-san", "--obs-norm", "running"],
         "mdc-san-obs-clip": ["--actor", "mdc-san", "--obs-norm", "clip"],
     }),
+    # the second task of the learning-quality check: the chosen defaults against Stable-Baselines3
+    "halfcheetah-200k": Suite("HalfCheetah-v5", 200_000, 5_000, configs={
+        "dan": ["--actor", "dan"],
+        "sb3-td3": [],
+        "mdc-san": ["--actor", "mdc-san"],
+        "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
+    }),
     # PopSAN's actor with our defaults and with PopSAN's training conventions; MDC-SAN beside it
     "popsan-hopper-100k": Suite("Hopper-v5", 100_000, 10_000, configs={
         "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
@@ -80,50 +89,84 @@ def finished(run_dir: Path, seeds: tuple[int, ...], steps: int) -> bool:
     return set(seeds) <= done
 
 
-def jobs(suite: Suite, root: Path, only: list[str] | None) -> list[tuple[str, Path, list[str]]]:
-    """(name, run folder, command) of every unfinished run of the suite, in the suite's order,
-    Stable-Baselines3's seeds interleaved with ours so that both kinds finish early."""
-    ours, sb3 = [], []
-    for name, flags in suite.configs.items():
-        if only and name not in only:
-            continue
-        if name == "sb3-td3":
-            for s in suite.seeds:
-                run_dir = root / f"{name}_seed{s}"
-                if not finished(run_dir, (s,), suite.steps):
-                    sb3.append((f"{name}_seed{s}", run_dir, [sys.executable, __file__, "sb3", "--env", suite.env,
-                                "--seed", str(s), "--steps", str(suite.steps), "--eval-every", str(suite.eval_every),
-                                "--eval-episodes", str(suite.eval_episodes), "--start-steps", str(suite.start_steps),
-                                "--run-dir", str(run_dir)]))
-            continue
-        run_dir = root / name
-        if finished(run_dir, suite.seeds, suite.steps):
-            continue
+@dataclass(frozen=True)
+class Job:
+    """One run of a suite: a configuration of ours (all seeds), or one Stable-Baselines3 seed."""
+
+    suite: str
+    config: str
+    run_dir: Path
+    seed: int | None = None  # Stable-Baselines3's
+
+    @property
+    def name(self) -> str:
+        return self.run_dir.name
+
+    def done(self) -> bool:
+        suite = SUITES[self.suite]
+        return finished(self.run_dir, suite.seeds if self.seed is None else (self.seed,), suite.steps)
+
+    def command(self) -> list[str]:
+        """The command that runs or resumes it, as the folder is now."""
+        suite = SUITES[self.suite]
+        if self.seed is not None:
+            return [sys.executable, __file__, "sb3", "--env", suite.env, "--seed", str(self.seed), "--steps",
+                    str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes",
+                    str(suite.eval_episodes), "--start-steps", str(suite.start_steps), "--run-dir", str(self.run_dir)]
         mdcsan = str(Path(sys.executable).with_name("mdcsan"))
-        if (run_dir / "checkpoint.pt").is_file():
-            cmd = [mdcsan, "train", "--resume", str(run_dir), "--no-progress"]
+        if (self.run_dir / "checkpoint.pt").is_file():
+            return [mdcsan, "train", "--resume", str(self.run_dir), "--no-progress"]
+        return [mdcsan, "train", "--env", suite.env, "--seeds", *map(str, suite.seeds), "--total-steps",
+                str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes", str(suite.eval_episodes),
+                "--start-steps", str(suite.start_steps), "--no-progress", "--force", "--run-dir", str(self.run_dir),
+                *suite.configs[self.config]]
+
+
+def jobs(name: str, root: Path, only: list[str] | None) -> list[Job]:
+    """Every unfinished run of suite ``name`` under ``root / name``, in the suite's order,
+    Stable-Baselines3's seeds interleaved with ours so that both kinds finish early."""
+    suite = SUITES[name]
+    ours: list[Job] = []
+    sb3: list[Job] = []
+    for config in suite.configs:
+        if only and config not in only:
+            continue
+        if config == "sb3-td3":
+            sb3 += [Job(name, config, root / name / f"{config}_seed{s}", s) for s in suite.seeds]
         else:
-            cmd = [mdcsan, "train", "--env", suite.env, "--seeds", *map(str, suite.seeds), "--total-steps",
-                   str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes", str(suite.eval_episodes),
-                   "--start-steps", str(suite.start_steps), "--no-progress", "--force", "--run-dir", str(run_dir),
-                   *flags]
-        ours.append((name, run_dir, cmd))
+            ours.append(Job(name, config, root / name / config))
     order = []
     while ours or sb3:
         for queue in (ours, sb3):
             if queue:
                 order.append(queue.pop(0))
-    return order
+    return [job for job in order if not job.done()]
 
 
-def run_suite(name: str, root: Path, n_jobs: int, only: list[str] | None) -> int:
-    suite = SUITES[name]
-    root = root / name
-    (root / "logs").mkdir(parents=True, exist_ok=True)
-    todo = jobs(suite, root, only)
-    print(f"{name}: {len(todo)} runs to do in {root}, {n_jobs} at a time", flush=True)
+def claim(lock: Path) -> IO[str] | None:
+    """An exclusive lock on ``lock`` (held while the returned file is open), or None when another
+    runner holds it: two runners of the same suites share the work without running a job twice."""
+    f = open(lock, "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        return None
+    return f
+
+
+def run_suites(names: list[str], root: Path, n_jobs: int, only: list[str] | None) -> int:
+    """Run the unfinished jobs of the suites in order, ``n_jobs`` at a time, skipping those
+    another runner is running."""
+    todo = []
+    for name in names:
+        (root / name / "logs").mkdir(parents=True, exist_ok=True)
+        found = jobs(name, root, only)
+        print(f"{name}: {len(found)} runs to do in {root / name}", flush=True)
+        todo += found
+    print(f"{n_jobs} at a time", flush=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    running: dict[subprocess.Popen, tuple[str, float]] = {}
+    running: dict[subprocess.Popen, tuple[str, float, IO[str], str]] = {}  # job, start time, lock, log
     failed = []
 
     def stop(signum: int, frame) -> None:
@@ -134,14 +177,23 @@ def run_suite(name: str, root: Path, n_jobs: int, only: list[str] | None) -> int
     try:
         while todo or running:
             while todo and len(running) < n_jobs:
-                job, run_dir, cmd = todo.pop(0)
-                log = open(root / "logs" / f"{job}.txt", "a")
-                running[subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)] = (job, time.time())
-                print(f"  started {job}", flush=True)
+                job = todo.pop(0)
+                lock = claim(root / job.suite / "logs" / f"{job.name}.lock")
+                if lock is None:
+                    continue
+                if job.done():  # by another runner since this one looked
+                    lock.close()
+                    continue
+                log = open(root / job.suite / "logs" / f"{job.name}.txt", "a")
+                proc = subprocess.Popen(job.command(), stdout=log, stderr=subprocess.STDOUT, env=env)
+                label = f"{job.suite}/{job.name}"
+                running[proc] = (label, time.time(), lock, log.name)
+                print(f"  started {label}", flush=True)
             time.sleep(2)
             for proc in [p for p in running if p.poll() is not None]:
-                job, t0 = running.pop(proc)
-                status = "finished" if proc.returncode == 0 else f"failed (exit {proc.returncode}, see logs/{job}.txt)"
+                job, t0, lock, log_path = running.pop(proc)
+                lock.close()
+                status = "finished" if proc.returncode == 0 else f"failed (exit {proc.returncode}, see {log_path})"
                 if proc.returncode != 0:
                     failed.append(job)
                 print(f"  {job} {status} after {(time.time() - t0) / 60:.1f} min", flush=True)
@@ -224,8 +276,8 @@ def publish(name: str, root: Path, out: Path) -> None:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
-    r = sub.add_parser("run", help="run (or resume) a suite's unfinished runs")
-    r.add_argument("suite", choices=SUITES)
+    r = sub.add_parser("run", help="run (or resume) the suites' unfinished runs, in order")
+    r.add_argument("suites", nargs="+", choices=SUITES)
     r.add_argument("--runs", type=Path, required=True, help="folder of the run folders (beside the checkout)")
     r.add_argument("--jobs", type=int, default=2, help="processes side by side, one thread each (default 2)")
     r.add_argument("--only", nargs="+", metavar="NAME", help="only these configurations")
@@ -243,7 +295,7 @@ def main() -> int:
     s.add_argument("--run-dir", type=Path, required=True)
     args = p.parse_args()
     if args.what == "run":
-        return run_suite(args.suite, args.runs, args.jobs, args.only)
+        return run_suites(args.suites, args.runs, args.jobs, args.only)
     if args.what == "publish":
         publish(args.suite, args.runs, args.out)
         return 0
