@@ -232,22 +232,12 @@ def test_snntorch_fires_the_same_spikes(which, request, tmp_path):
 
 
 @pytest.mark.parametrize("coding", CODINGS)
-def test_every_coding_runs_the_same_in_snntorch(coding, tmp_path):
+def test_every_coding_runs_the_same_in_snntorch(coding, tmp_path, random_obs):
     """The graded input of ``pop`` and the random spikes of the stochastic codings (one generator
     seed for both sides) drive snnTorch to mdcsan's spikes too; observations from a random-action
     Hopper rollout."""
     actor = make_actor("lif-san", 11, 3, 1.0, (4,), coding=coding, hidden_sizes=[64, 64])
-    env = gym.make("Hopper-v5")
-    o, _ = env.reset(seed=0)
-    obs = []
-    rng = np.random.default_rng(0)
-    for _ in range(60):
-        obs.append(o)
-        o, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 3))
-        if term or trunc:
-            o, _ = env.reset()
-    env.close()
-    obs = np.array(obs)
+    obs = random_obs[:60]
     mean, var = obs.mean(0), obs.var(0)
     policy = Policy(actor, mean, var, -np.ones(3), np.ones(3), "Hopper-v5", 4, 3.0, 1e-8, "clip")
     path = tmp_path / "a.nir"
