@@ -316,10 +316,19 @@ class Trainer:
                 "python": random.getstate()}
 
     def set_rng_state(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`rng_state` returned."""
+        """Restore what :meth:`rng_state` returned. A CUDA run resumed on the CPU leaves its CUDA
+        generators unused; a run written where more GPUs were visible (resumed under
+        ``CUDA_VISIBLE_DEVICES`` or by Ray, which shows a task one GPU) restores the generators of
+        the devices this process sees, by index (setting one it does not see raises). A CPU run
+        resumed on a GPU seeds the GPU's generators from its CPU generator's state: left at their
+        fixed default, every run so resumed would draw the same noise there."""
         torch.set_rng_state(state["torch"])
-        if state["cuda"] is not None and self.device.type == "cuda":
-            torch.cuda.set_rng_state_all(state["cuda"])
+        if self.device.type == "cuda" and state["cuda"] is not None:
+            torch.cuda.set_rng_state_all(state["cuda"][:torch.cuda.device_count()])
+        elif self.device.type == "cuda":
+            g = torch.Generator()
+            g.set_state(state["torch"])  # a copy: the CPU's own stream goes on where it stopped
+            torch.cuda.manual_seed_all(int(torch.randint(2 ** 62, (), generator=g)))
         np_state = state["numpy"]
         np.random.set_state({**np_state, "state": {"key": np.array(np_state["state"]["key"], dtype=np.uint32),
                                                    "pos": np_state["state"]["pos"]}})
