@@ -3,7 +3,7 @@
     python benchmarks/learning.py run hopper-100k --runs ../learning-runs          # resumes when stopped
     python benchmarks/learning.py run hopper-100k --runs ../learning-runs --only dan-obs-none sb3-td3
     python benchmarks/learning.py publish hopper-100k --runs ../learning-runs --out results/learning
-    mdcsan report results/learning/hopper-100k/* --out results/learning/hopper-100k/report
+    mdcsan report results/learning/hopper-100k/* --out results/learning/hopper-100k-report
 
 A suite (``SUITES``) is a task, a budget, an evaluation protocol, seeds and configurations. Each of
 ours is one ``mdcsan train`` run of all the suite's seeds (one process, one thread), resumed from
