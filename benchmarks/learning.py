@@ -72,6 +72,12 @@ SUITES = {
         "mdc-san": ["--actor", "mdc-san"],
         "mdc-san-protocol-popsan": ["--actor", "mdc-san", "--protocol", "popsan"],
     }),
+    # the ILC-SAN issue's learning check: the three spiking actors under one protocol
+    "ilc-san-hopper-300k": Suite("Hopper-v5", 300_000, 10_000, configs={
+        "ilc-san": ["--actor", "ilc-san"],
+        "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
+        "mdc-san": ["--actor", "mdc-san"],
+    }),
 }
 
 
