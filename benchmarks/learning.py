@@ -176,6 +176,7 @@ def run_suites(names: list[str], root: Path, n_jobs: int, only: list[str] | None
     failed = []
 
     def stop(signum: int, frame) -> None:
+        todo.clear()  # start nothing more
         for proc in running:
             proc.send_signal(signal.SIGTERM)  # ours checkpoint and exit; an SB3 seed starts again later
 
