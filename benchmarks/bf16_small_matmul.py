@@ -56,7 +56,8 @@ def layer_us(e: int, m: int, k: int, n: int, dtype: torch.dtype, reps: int) -> f
 
 def update_ms(actor: str, seeds: int, rounds: int) -> dict[str, float]:
     """Median milliseconds per compiled update for fp32, bf16 everywhere and the size rule."""
-    from mdcsan.train import TrainConfig, prepare_run
+    from mdcsan.config import TrainConfig
+    from mdcsan.train import prepare_run
 
     def trainer(precision: str, min_macs: int | None):
         cfg = TrainConfig(env="Hopper-v5", actor=actor, seeds=list(range(seeds)), total_steps=10**9,

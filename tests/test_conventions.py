@@ -14,7 +14,7 @@ import mdcsan
 from mdcsan.cli import main
 from mdcsan.envs import make_env
 from mdcsan.replay import RunningNorm
-from mdcsan.train import TrainConfig
+from mdcsan.config import TrainConfig
 
 SHORT = ["--env", "Hopper-v5", "--seeds", "0", "1", "--eval-every", "60", "--eval-episodes", "1",
          "--start-steps", "40", "--batch-size", "16", "--buffer-size", "500", "--log-every", "20", "--no-progress"]
@@ -47,12 +47,11 @@ def test_normalisation_modes(mode):
     assert norm.clipped_fraction(obs)[0] == 0.25 and norm.clipped_fraction(obs)[1] == 0.75
 
 
-def test_unknown_normalisation_is_refused():
+def test_unknown_normalisation_is_refused(capsys):
     with pytest.raises(ValueError, match="clip, running, none"):
         RunningNorm(1, 3, mode="batch")
-    with pytest.raises(SystemExit) as exit_info:
-        main(["train", "--obs-norm", "batch", "--total-steps", "10", "--eval-every", "5"])
-    assert exit_info.value.code == 2
+    assert main(["train", "--obs-norm", "batch", "--total-steps", "10", "--eval-every", "5"]) == 2
+    assert "unknown --obs-norm 'batch'; choose one of: clip, running, none" in capsys.readouterr().err
 
 
 def test_update_schedule():

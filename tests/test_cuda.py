@@ -25,7 +25,8 @@ from mdcsan.cli import main
 from mdcsan.critics import TwinCritic
 from mdcsan.replay import RunningNorm
 from mdcsan.td3 import TD3, TD3Config
-from mdcsan.train import prepare_run, resolve_config
+from mdcsan.config import resolve_config
+from mdcsan.train import prepare_run
 
 pytestmark = [pytest.mark.cuda,
               pytest.mark.skipif(not torch.cuda.is_available(), reason="PyTorch sees no CUDA device")]

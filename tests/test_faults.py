@@ -25,7 +25,8 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 from mdcsan.cli import main
 from mdcsan.runs import EVAL_FIELDS, CsvLog
-from mdcsan.train import prepare_run, read_checkpoint, stored_config
+from mdcsan.config import read_config
+from mdcsan.train import prepare_run, read_checkpoint
 
 TESTS = Path(__file__).resolve().parent
 #: One thread per process (the same arithmetic in every process, no contention on small
@@ -139,14 +140,14 @@ def bad_inputs(runs: dict[str, Path], tmp: Path) -> list[tuple[list[str], list[s
     made = damaged_copies(runs, tmp)
     run = str(runs["run"])
     return [
-        ([*new, "--actor", "snn"], ["unknown actor 'snn'", "mdc-san"]),
+        ([*new, "--actor", "snn"], ["unknown --actor 'snn'", "mdc-san"]),
         ([*new, "--env", "Hoper-v5"], ["Hoper-v5", "Hopper"]),
         ([*new, "--env", "CartPole-v1"], ["Discrete(2)", "continuous"]),
         ([*new, "--env", "test_faults:mdcsan-faults/NoSuchTask-v0"], ["NoSuchTask"]),
         ([*new, "--total-steps", "0"], ["--total-steps must be a positive number, got 0"]),
         ([*new, "--eval-every", "-100"], ["--eval-every must be a positive number"]),
         ([*new, "--start-steps", "-1"], ["--start-steps must be zero or positive"]),
-        ([*new, "--checkpoint-every", "0"], ["--checkpoint-every must be positive"]),
+        ([*new, "--checkpoint-every", "0"], ["--checkpoint-every must be a positive number"]),
         ([*new, "--total-steps", "50", "--eval-every", "100"], ["larger than --total-steps", "lower --eval-every"]),
         (["--run-dir", run, *PENDULUM], ["already holds a run", f"--resume {run}", "--force"]),
         (["--resume", run, "--force"], ["give one of them"]),
@@ -172,7 +173,7 @@ def test_every_user_mistake_is_one_line_that_says_what_to_do(runs, tmp_path, cap
             assert text in line, (args, line)
     # a refused command changes nothing: no folder made, the finished run's checkpoint intact
     assert not (tmp_path / "new").exists()
-    assert read_checkpoint(runs["run"], stored_config(runs["run"]))["step"] == 100
+    assert read_checkpoint(runs["run"], read_config(runs["run"]))["step"] == 100
 
 
 #: The cases of :func:`bad_inputs` also run through the shell (each process costs seconds here).
@@ -212,7 +213,7 @@ def test_a_task_returning_nan_stops_the_run_naming_step_and_seed(tmp_path):
                      f"mdcsan train --resume {run_dir}"):
             assert text in line, line
         assert line.removeprefix("mdcsan train: error: ") in (run_dir / "log.txt").read_text()
-        trainer = prepare_run(stored_config(run_dir), run_dir, resume=True)
+        trainer = prepare_run(read_config(run_dir), run_dir, resume=True)
         try:
             assert trainer.step == 100
             assert all(torch.isfinite(t).all() for t in trainer.replay.state_dict().values() if t.is_floating_point())
@@ -229,7 +230,7 @@ def test_a_task_whose_state_cannot_be_saved_resumes_from_an_episode_boundary(tmp
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert state["env_states"] == [None, None] and state["ep_len"].tolist() == [100, 100]
     capsys.readouterr()
-    trainer = prepare_run(dataclasses.replace(stored_config(run_dir), total_steps=200), run_dir, resume=True)
+    trainer = prepare_run(dataclasses.replace(read_config(run_dir), total_steps=200), run_dir, resume=True)
     try:
         assert "cannot be saved" in capsys.readouterr().err
         head = state["replay"]["head"]

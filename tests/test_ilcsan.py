@@ -26,7 +26,7 @@ from mdcsan.errors import UserError
 from mdcsan.neurons import DN, LIF, LearnableDN, recurrent_input, run_layer, run_layer_fast
 from mdcsan.replay import RunningNorm
 from mdcsan.td3 import TD3, TD3Config
-from mdcsan.train import TrainConfig
+from mdcsan.config import TrainConfig
 
 OBS, ACT = 5, 2
 SMALL = {"hidden_sizes": (16, 12), "pop_size": 3, "out_pop_size": 4}

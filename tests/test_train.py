@@ -130,7 +130,8 @@ def test_training_flushes_subnormal_floats(tmp_path):
     parameters whose gradient is zero)."""
     import torch
 
-    from mdcsan.train import TrainConfig, prepare_run
+    from mdcsan.config import TrainConfig
+    from mdcsan.train import prepare_run
 
     trainer = prepare_run(TrainConfig(env="Pendulum-v1", actor="dan", total_steps=10, eval_every=10,
                                       start_steps=5, batch_size=4, progress=False), tmp_path / "r")

@@ -416,6 +416,18 @@ def actor_options(name: str) -> set[str]:
             if p.kind in named} - fixed
 
 
+def default_options(name: str) -> dict[str, Any]:
+    """The options an actor ``name`` is built with when ``make_actor`` is given none, e.g.
+    ``{"coding": "pop", "neuron": "dn", ...}`` for ``mdc-san``; ``{}`` for the MLP actors' extras."""
+    cls = ACTORS[name]
+    values: dict[str, Any] = {}
+    for klass in reversed([cls, SpikingActor] if issubclass(cls, SpikingActor) else [cls]):
+        for p in inspect.signature(klass.__init__).parameters.values():
+            if p.default is not inspect.Parameter.empty and p.name not in ("act_limit", "seeds"):
+                values[p.name] = p.default
+    return values
+
+
 def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
                **options: Any) -> Actor:
     """Build an actor by name with one member per seed.

@@ -26,7 +26,8 @@ from .actors import ACTORS
 from .errors import UserError
 from .experiment import seed_blocks
 from .td3 import PRECISIONS
-from .train import TrainConfig, prepare_run
+from .config import TrainConfig
+from .train import prepare_run
 
 
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: int = 10, steps: int = 3000,

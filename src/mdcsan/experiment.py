@@ -61,7 +61,7 @@ from .actors import ACTORS, SpikingActor
 from .coding import CODINGS
 from .errors import UserError
 from .neurons import NEURON_KINDS
-from .train import RESUMABLE_CHANGES, TrainConfig, stored_config, with_protocol
+from .config import RESUMABLE_CHANGES, TrainConfig, read_config, with_protocol
 
 try:
     import fcntl
@@ -305,7 +305,7 @@ def run_state(run_dir: Path, cfg: TrainConfig) -> RunState:
         return RunState("conflict", f"{run_dir} exists but is not a run folder (no config.json); move it away "
                         "or use another --runs-dir")
     try:
-        stored = stored_config(run_dir)
+        stored = read_config(run_dir)
     except UserError as err:
         return RunState("conflict", str(err))
     changed = [f.name for f in dataclasses.fields(TrainConfig)

@@ -23,7 +23,8 @@ from .errors import UserError
 from .experiment import run_state
 from .neurons import LearnableDN
 from .runs import load_policy, policy_seeds
-from .train import NonFiniteError, TrainConfig, prepare_run, resolve_config
+from .config import TrainConfig, resolve_config
+from .train import NonFiniteError, prepare_run
 
 THETA_FILE = "theta.json"
 FIGURE_FILE = "fig5_theta_clusters.png"

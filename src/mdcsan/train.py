@@ -20,13 +20,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import errno
-import json
 import random
 import shutil
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,167 +32,23 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .actors import ACTORS, CONNECTIONS, SpikingActor, make_actor, select_member
-from .coding import READOUTS
+from .actors import make_actor, select_member
+from .config import (RESUMABLE_CHANGES, TrainConfig, add_flags, changed_settings, flag_name, from_record,
+                     given_settings, resolve_config)
 from .critics import TwinCritic
 from .envs import get_env_state, make_envs, reset_all, set_env_state
 from .errors import UserError
 from .evaluate import Evaluator, summarize
-from .replay import OBS_NORMS, ReplayStore, RunningNorm
+from .replay import ReplayStore, RunningNorm
 from .runs import (EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, CsvLog, ReplayChunks, atomic_torch_save,
                    policy_path, save_policy, versions, write_json)
-from .td3 import PRECISIONS, TD3, TD3Config
+from .td3 import TD3, TD3Config
 
 CHECKPOINT_FORMAT = "mdcsan-checkpoint-2"
-#: Settings a resumed run may change; every other one must match the stored run.
-RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkpoint_every", "fused")
-#: Runs at least this long fuse (compile) the neuron timesteps unless told otherwise: the one-off
-#: compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays for itself.
-AUTO_FUSE_STEPS = 100_000
-#: ``--protocol`` presets: the conventions of another codebase's training loop, applied beneath the
-#: flags given. ``popsan``: PopSAN's TD3 (and ILC-SAN's): updates from step 1000 in blocks of 50 after
-#: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
-#: normalisation, and for spiking actors its pop-det threshold 0.999.
-PROTOCOLS: dict[str, dict[str, Any]] = {
-    "popsan": {"update_start": 1000, "update_every": 50, "norm_every": 50, "obs_norm": "clip"},
-}
-#: What a preset sets for spiking actors only.
-SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
 #: An action component beyond this magnitude counts as saturated (``act_saturated`` in progress.csv).
 SATURATED = 0.99
 #: The per-seed metrics of a progress.csv row besides seed, step and steps/s, averaged over the row's steps.
 LOGGED_METRICS = ("critic_loss", "actor_loss", "q_mean", "fr_output", "act_saturated", "obs_clipped")
-
-
-@dataclass
-class TrainConfig:
-    """Every setting of a training run; the fields are the flags of ``mdcsan train``. ``protocol``
-    names the preset the settings came from: :func:`with_protocol` fills its values in."""
-
-    env: str = "Hopper-v5"
-    actor: str = "mdc-san"
-    seeds: list[int] = field(default_factory=lambda: [0])
-    total_steps: int = 1_000_000
-    eval_every: int = 10_000
-    eval_episodes: int = 10
-    eval_seed: int = 0
-    start_steps: int = 10_000
-    update_start: int | None = None
-    update_every: int = 1
-    obs_norm: str = "clip"
-    norm_every: int | None = None
-    protocol: str | None = None
-    coding: str | None = None
-    neuron: str | None = None
-    timesteps: int | None = None
-    dn_theta: str | None = None
-    det_threshold: float | None = None
-    connections: str | None = None
-    readout: str | None = None
-    batch_size: int = 100
-    buffer_size: int = 1_000_000
-    gamma: float = 0.99
-    tau: float = 0.005
-    expl_noise: float = 0.1
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
-    policy_delay: int = 2
-    actor_lr: float | None = None
-    critic_lr: float = 1e-3
-    checkpoint_every: int | None = None
-    log_every: int = 1000
-    device: str = "cpu"
-    tensorboard: bool = False
-    progress: bool = True
-    precision: str = "fp32"
-    fused: bool | None = None
-
-    def first_update_step(self) -> int:
-        """Gradient updates are made at the steps after this one (``update_start``; default the
-        end of the random phase)."""
-        return self.start_steps if self.update_start is None else self.update_start
-
-    def updates_at(self, step: int) -> int:
-        """How many gradient updates follow environment step ``step`` (1-based): ``update_every``
-        of them at every ``update_every``-th step after :meth:`first_update_step`, else none. With
-        ``update_every`` 1 (the default) one update per step, Fujimoto et al.'s schedule; PopSAN's is
-        50 updates after every 50 steps."""
-        if step <= self.first_update_step() and self.first_update_step() > 0:
-            return 0
-        return self.update_every if step % self.update_every == 0 else 0
-
-    def use_fused(self) -> bool:
-        """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
-        auto)."""
-        return self.total_steps >= AUTO_FUSE_STEPS if self.fused is None else self.fused
-
-    def validate(self) -> None:
-        """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
-        if self.actor not in ACTORS:
-            raise UserError(f"unknown actor {self.actor!r}; choose one of: {', '.join(ACTORS)}")
-        for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
-                     "log_every"):
-            if getattr(self, name) <= 0:
-                raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(self, name)}")
-        if self.start_steps < 0:
-            raise UserError(f"--start-steps must be zero or positive, got {self.start_steps}")
-        if self.update_start is not None and self.update_start < 0:
-            raise UserError(f"--update-start must be zero or positive, got {self.update_start}")
-        if self.update_every <= 0:
-            raise UserError(f"--update-every must be a positive number, got {self.update_every}")
-        if self.obs_norm not in OBS_NORMS:
-            raise UserError(f"unknown --obs-norm {self.obs_norm!r}; choose one of: {', '.join(OBS_NORMS)}")
-        if self.norm_every is not None and self.norm_every <= 0:
-            raise UserError(f"--norm-every must be a positive number, got {self.norm_every}")
-        if self.protocol is not None and self.protocol not in PROTOCOLS:
-            raise UserError(f"unknown --protocol {self.protocol!r}; choose one of: {', '.join(PROTOCOLS)}")
-        if self.det_threshold is not None and self.det_threshold <= 0:
-            raise UserError(f"--det-threshold must be positive, got {self.det_threshold}")
-        if self.connections is not None and self.connections not in CONNECTIONS:
-            raise UserError(f"unknown --connections {self.connections!r}; choose one of: {', '.join(CONNECTIONS)}")
-        if self.readout is not None and self.readout not in READOUTS:
-            raise UserError(f"unknown --readout {self.readout!r}; choose one of: {', '.join(READOUTS)}")
-        if self.precision not in PRECISIONS:
-            raise UserError(f"unknown --precision {self.precision!r}; choose one of: {', '.join(PRECISIONS)}")
-        if self.checkpoint_every is not None and self.checkpoint_every <= 0:
-            raise UserError(f"--checkpoint-every must be positive, got {self.checkpoint_every}")
-        if self.eval_every > self.total_steps:
-            raise UserError(f"--eval-every {self.eval_every} is larger than --total-steps {self.total_steps}: "
-                            f"the run would never be evaluated; lower --eval-every")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
-            raise UserError(f"--seeds must list distinct seeds, zero or positive, got {self.seeds}")
-        if self.buffer_size < 2:
-            raise UserError(f"--buffer-size must be at least 2 slots, got {self.buffer_size}")
-        for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
-            if not low <= getattr(self, name) <= high:
-                raise UserError(f"--{name} must lie in [{low}, {high}], got {getattr(self, name)}")
-        for name in ("expl_noise", "policy_noise", "noise_clip"):
-            if getattr(self, name) < 0:
-                raise UserError(f"--{name.replace('_', '-')} must be zero or positive, got {getattr(self, name)}")
-        for name in ("actor_lr", "critic_lr"):
-            if getattr(self, name) is not None and getattr(self, name) <= 0:
-                raise UserError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
-        try:
-            torch.device(self.device)
-        except RuntimeError:
-            raise UserError(f"--device {self.device!r} is not a device PyTorch knows; use cpu or cuda") from None
-        spiking_only = (self.coding, self.neuron, self.timesteps, self.dn_theta, self.det_threshold,
-                        self.connections, self.readout)
-        if self.actor in ("dan", "pop-dan") and any(v is not None for v in spiking_only):
-            raise UserError(f"--coding, --neuron, --timesteps, --dn-theta, --det-threshold, --connections and "
-                            f"--readout apply to spiking actors (mdc-san, lif-san, ilc-san), not to {self.actor}")
-
-    def actor_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
-        opts: dict[str, Any] = {}
-        for name in ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout"):
-            if getattr(self, name) is not None:
-                opts[name] = getattr(self, name)
-        if self.dn_theta is not None:
-            from .analysis.clustering import load_theta
-
-            opts["theta"] = list(load_theta(Path(self.dn_theta)))
-        return opts
 
 
 class NonFiniteError(UserError):
@@ -650,10 +504,7 @@ def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:
     if state["format"] != CHECKPOINT_FORMAT:
         raise UserError(f"{path} was written by another version of mdcsan ({state['format']}; this one reads "
                         f"{CHECKPOINT_FORMAT}); resume it with that version, or {again}")
-    ours = dataclasses.asdict(cfg)
-    # settings added since the checkpoint was written count at their defaults
-    theirs = {**dataclasses.asdict(TrainConfig()), **state.get("config", {})}
-    differ = [k for k in ours if k not in RESUMABLE_CHANGES and theirs.get(k) != ours[k]]
+    differ = changed_settings(from_record(state.get("config", {})), cfg)
     if differ:
         raise UserError(f"{path} belongs to a run with other settings than {Path(run_dir) / 'config.json'} "
                         f"({', '.join(differ)}): it was copied from another run; put back this run's checkpoint, or "
@@ -702,50 +553,7 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
         raise
 
 
-def with_protocol(settings: dict[str, Any]) -> dict[str, Any]:
-    """``settings`` (keyword arguments of :class:`TrainConfig`) with the values of its
-    ``protocol`` preset (:data:`PROTOCOLS`) filled in where the settings give none."""
-    name = settings.get("protocol")
-    if name is None:
-        return settings
-    if name not in PROTOCOLS:
-        raise UserError(f"unknown --protocol {name!r}; choose one of: {', '.join(PROTOCOLS)}")
-    preset = dict(PROTOCOLS[name])
-    actor = ACTORS.get(settings.get("actor", TrainConfig.actor))
-    if actor is not None and issubclass(actor, SpikingActor):
-        preset.update(SPIKING_PROTOCOLS.get(name, {}))
-    return {**preset, **settings}
-
-
-def stored_config(run_dir: Path) -> TrainConfig:
-    """The settings stored in a run folder's ``config.json``."""
-    path = Path(run_dir) / "config.json"
-    if not path.exists():
-        raise UserError(f"{run_dir} is not a run folder (no config.json); check the path given to --resume")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise UserError(f"{path} is damaged ({err}); the run cannot be resumed") from None
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{k: v for k, v in data.items() if k in names})
-
-
-def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfig:
-    """Defaults, overridden by the run's stored settings when resuming, then by the flags given.
-    A resume may only change :data:`RESUMABLE_CHANGES`; other differences are refused by name."""
-    if resume_dir is None:
-        return TrainConfig(**with_protocol(given))
-    base = stored_config(resume_dir)
-    changed = [k for k, v in given.items() if k not in RESUMABLE_CHANGES and getattr(base, k) != v]
-    if changed:
-        diffs = ", ".join(f"--{k.replace('_', '-')} (run: {getattr(base, k)!r}, given: {given[k]!r})" for k in changed)
-        raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; drop these flags, or start a "
-                        "new run folder")
-    return dataclasses.replace(base, **given)
-
-
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    d = TrainConfig()
     p = sub.add_parser(
         "train", help="train actors with TD3, several seeds in one process",
         description="Train an actor of the MDC-SAN paper with TD3 against twin deep critics on a Gymnasium task, "
@@ -753,83 +561,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "noise-free episodes, 10k random start steps). Writes a run folder: config.json, evaluations.csv, "
         "firing_rates.csv, progress.csv, checkpoint.pt with the replay buffer saved incrementally in replay/, "
         "policies/seed_K.pt, log.txt. SIGINT or SIGTERM finish the step, write a checkpoint and exit with 128 + the "
-        "signal; --resume continues exactly where the last checkpoint stopped.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter, argument_default=argparse.SUPPRESS)
-    p.add_argument("--env", help=f"Gymnasium task id (default {d.env})")
-    p.add_argument("--actor", help=f"actor network: {', '.join(ACTORS)} (default {d.actor})")
-    p.add_argument("--seeds", type=int, nargs="+", help="seeds, trained together (default 0)")
-    p.add_argument("--total-steps", type=int, help=f"environment steps per seed (default {d.total_steps})")
-    p.add_argument("--eval-every", type=int, help=f"steps between evaluations (default {d.eval_every})")
-    p.add_argument("--eval-episodes", type=int, help=f"episodes per evaluation (default {d.eval_episodes})")
-    p.add_argument("--eval-seed", type=int, help="reset seed of evaluation episode 0; episode k gets +k (default 0)")
-    p.add_argument("--start-steps", type=int, help=f"uniform random steps before the policy acts (default {d.start_steps})")
-    p.add_argument("--update-start", type=int,
-                   help="gradient updates are made after this step (default: --start-steps; PopSAN: 1000, inside "
-                   "the random phase)")
-    p.add_argument("--update-every", type=int,
-                   help=f"every N steps, N gradient updates (default {d.update_every}: one update per step; "
-                   "PopSAN: 50)")
-    p.add_argument("--norm-every", type=int,
-                   help="observation statistics from each step's pre-step observation, merged every K steps "
-                   "(PopSAN: 50; default: every observation as it arrives, episodes' final ones included)")
-    p.add_argument("--protocol", choices=list(PROTOCOLS),
-                   help="set another codebase's conventions at once, beneath the flags given: popsan = "
-                   "--update-start 1000 --update-every 50 --norm-every 50 --obs-norm clip, and --det-threshold "
-                   "0.999 for spiking actors")
-    p.add_argument("--obs-norm", choices=OBS_NORMS,
-                   help="observations the actor and critics see: clip (running mean and std, clipped to [-3, 3]: "
-                   "PopSAN's), running (the same unclipped), none (raw, as Stable-Baselines3) "
-                   f"(default {d.obs_norm})")
-    p.add_argument("--coding", help="input coding of a spiking actor: pop, pop-det, pop-uni, pop-poi, poi")
-    p.add_argument("--neuron", help="neuron of a spiking actor: dn, lif, dn-learnable")
-    p.add_argument("--timesteps", type=int, help="spike timesteps T of a spiking actor (default 5)")
-    p.add_argument("--dn-theta", help="theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*")
-    p.add_argument("--det-threshold", type=float,
-                   help="threshold of the pop-det coding's pseudo-neurons (default 1.0, ilc-san 0.999; "
-                   "PopSAN: 0.999)")
-    p.add_argument("--connections", choices=list(CONNECTIONS),
-                   help="intra-layer connections of a spiking actor's output populations (ILC-SAN's and its "
-                   "ablations): intra (J x J weights per population and a bias), none, no-bias, no-self and lateral "
-                   "(the diagonal masked), no-lateral and self (one weight per neuron), bias (default: none, "
-                   "ilc-san intra)")
-    p.add_argument("--readout", choices=list(READOUTS),
-                   help="how a spiking actor reads its output populations: rate (firing rates, group decoder), or "
-                   "the voltage of non-spiking integrator neurons: last, mean, signed-max (largest magnitude, "
-                   "sign kept) (default: rate, ilc-san last)")
-    p.add_argument("--batch-size", type=int, help=f"minibatch per seed (default {d.batch_size})")
-    p.add_argument("--buffer-size", type=int, help=f"replay capacity per seed (default {d.buffer_size})")
-    p.add_argument("--gamma", type=float, help=f"discount (default {d.gamma})")
-    p.add_argument("--tau", type=float, help=f"Polyak factor (default {d.tau})")
-    p.add_argument("--expl-noise", type=float, help=f"exploration noise std (default {d.expl_noise})")
-    p.add_argument("--policy-noise", type=float, help=f"target policy noise std (default {d.policy_noise})")
-    p.add_argument("--noise-clip", type=float, help=f"target noise clip (default {d.noise_clip})")
-    p.add_argument("--policy-delay", type=int, help=f"critic updates per actor update (default {d.policy_delay})")
-    p.add_argument("--actor-lr", type=float, help="actor learning rate (default: 1e-3 for dan/pop-dan, 1e-4 spiking)")
-    p.add_argument("--critic-lr", type=float, help=f"critic learning rate (default {d.critic_lr})")
-    p.add_argument("--checkpoint-every", type=int,
-                   help="steps between checkpoints (default: at each evaluation); each writes only the replay "
-                   "transitions new since the last")
-    p.add_argument("--log-every", type=int, help=f"steps between progress.csv rows (default {d.log_every})")
-    p.add_argument("--device", help="cpu or cuda (default cpu)")
-    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
-    p.add_argument("--precision", help="fp32, or bf16-mixed: the update's larger matrix products in bf16, "
-                   "fp32 weights, optimiser and neuron state (default fp32)")
-    p.add_argument("--fused", action=argparse.BooleanOptionalAction,
-                   help=f"compile the TD3 update and the spiking neurons' timesteps (same results up to float "
-                   f"rounding, faster, minutes of compilation on first use; default: on for runs of at least "
-                   f"{AUTO_FUSE_STEPS} steps)")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
-    p.add_argument("--run-dir", type=Path, help="run folder to create (default runs/ENV-ACTOR)")
-    p.add_argument("--resume", type=Path, metavar="RUN_DIR",
-                   help="continue the run in RUN_DIR exactly from its checkpoint; only --total-steps, --device, "
-                   "--checkpoint-every, --tensorboard and --no-progress may change")
-    p.add_argument("--force", action="store_true", help="delete an existing run folder and start again")
+        "signal; --resume continues exactly where the last checkpoint stopped.")
+    add_flags(p)
+    p.add_argument("--run-dir", type=Path, default=argparse.SUPPRESS, help="run folder to create (default runs/ENV-ACTOR)")
+    p.add_argument("--resume", type=Path, metavar="RUN_DIR", default=argparse.SUPPRESS,
+                   help="continue the run in RUN_DIR exactly from its checkpoint; only "
+                   f"{', '.join(flag_name(k) for k in RESUMABLE_CHANGES)} may change")
+    p.add_argument("--force", action="store_true", default=argparse.SUPPRESS,
+                   help="delete an existing run folder and start again")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """``mdcsan train``: start or resume a run; the exit status (0, or 128 + a stopping signal)."""
-    given = {k: v for k, v in vars(args).items() if k not in ("func", "command", "run_dir", "resume", "force")}
+    given = given_settings(args)
     resume = getattr(args, "resume", None)
     run_dir = getattr(args, "run_dir", None)
     if resume is not None and getattr(args, "force", False):

@@ -33,7 +33,7 @@ from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, SpikingActor, actor_options
 from ..errors import UserError
-from ..train import TrainConfig, with_protocol
+from ..config import TrainConfig, with_protocol
 from . import energy
 from .stats import (
     final_returns,

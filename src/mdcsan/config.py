@@ -1,0 +1,289 @@
+"""The configuration of a training run: one home for its settings, their checks and their flags.
+
+:class:`TrainConfig` holds every setting of ``mdcsan train``; each field's metadata carries the
+help text of its flag, so that :func:`add_flags` gives ``mdcsan train``, ``mdcsan prelearn`` and
+``mdcsan bench`` the same flags with the same help, written once. :func:`read_config` reads a run
+folder's ``config.json`` (one set of error messages for every command), :func:`changed_settings`
+is the difference of two configurations that a resume refuses, and :func:`resolve_config` merges
+defaults, a stored run and the flags given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .actors import ACTORS, CONNECTIONS, SpikingActor
+from .coding import CODINGS, READOUTS
+from .errors import UserError
+from .neurons import NEURON_KINDS
+from .replay import OBS_NORMS
+from .td3 import PRECISIONS
+
+#: Settings a resumed run may change; every other one must match the stored run.
+RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkpoint_every", "fused")
+#: Runs at least this long fuse (compile) the neuron timesteps unless told otherwise: the one-off
+#: compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays for itself.
+AUTO_FUSE_STEPS = 100_000
+#: ``--protocol`` presets: the conventions of another codebase's training loop, applied beneath the
+#: flags given. ``popsan``: PopSAN's TD3 (and ILC-SAN's): updates from step 1000 in blocks of 50 after
+#: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
+#: normalisation, and for spiking actors its pop-det threshold 0.999.
+PROTOCOLS: dict[str, dict[str, Any]] = {
+    "popsan": {"update_start": 1000, "update_every": 50, "norm_every": 50, "obs_norm": "clip"},
+}
+#: What a preset sets for spiking actors only.
+SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
+#: Settings that only spiking actors take.
+SPIKING_SETTINGS = ("coding", "neuron", "timesteps", "dn_theta", "det_threshold", "connections", "readout")
+
+
+def flag(help: str, **argparse_options: Any) -> dict[str, Any]:
+    """A field's metadata: the help text of its flag (``(default X)`` is added for a field whose
+    default is not None) and further :meth:`argparse.ArgumentParser.add_argument` options."""
+    return {"help": help, "argparse": argparse_options}
+
+
+@dataclass
+class TrainConfig:
+    """Every setting of a training run; the fields are the flags of ``mdcsan train``. ``protocol``
+    names the preset the settings came from: :func:`with_protocol` fills its values in."""
+
+    env: str = field(default="Hopper-v5", metadata=flag("Gymnasium task id", metavar="ID"))
+    actor: str = field(default="mdc-san", metadata=flag(f"actor network: {', '.join(ACTORS)}", choices=list(ACTORS)))
+    seeds: list[int] = field(default_factory=lambda: [0],
+                             metadata=flag("seeds, trained together (default 0)", nargs="+", metavar="S"))
+    total_steps: int = field(default=1_000_000, metadata=flag("environment steps per seed", metavar="N"))
+    eval_every: int = field(default=10_000, metadata=flag("steps between evaluations", metavar="N"))
+    eval_episodes: int = field(default=10, metadata=flag("episodes per evaluation", metavar="N"))
+    eval_seed: int = field(default=0, metadata=flag("reset seed of evaluation episode 0; episode k gets +k",
+                                                    metavar="S"))
+    start_steps: int = field(default=10_000, metadata=flag("uniform random steps before the policy acts", metavar="N"))
+    update_start: int | None = field(default=None, metadata=flag(
+        "gradient updates are made after this step (default: --start-steps; PopSAN: 1000, inside the random phase)",
+        metavar="N"))
+    update_every: int = field(default=1, metadata=flag(
+        "every N steps, N gradient updates (1: one update per step; PopSAN: 50)", metavar="N"))
+    obs_norm: str = field(default="clip", metadata=flag(
+        "observations the actor and critics see: clip (running mean and std, clipped to [-3, 3]: PopSAN's), "
+        "running (the same unclipped), none (raw, as Stable-Baselines3)", choices=list(OBS_NORMS)))
+    norm_every: int | None = field(default=None, metadata=flag(
+        "observation statistics from each step's pre-step observation, merged every K steps (PopSAN: 50; "
+        "default: every observation as it arrives, episodes' final ones included)", metavar="K"))
+    protocol: str | None = field(default=None, metadata=flag(
+        "set another codebase's conventions at once, beneath the flags given: popsan = --update-start 1000 "
+        "--update-every 50 --norm-every 50 --obs-norm clip, and --det-threshold 0.999 for spiking actors",
+        choices=list(PROTOCOLS)))
+    coding: str | None = field(default=None, metadata=flag(
+        f"input coding of a spiking actor: {', '.join(CODINGS)} (default: the actor's)", choices=list(CODINGS)))
+    neuron: str | None = field(default=None, metadata=flag(
+        f"neuron of a spiking actor: {', '.join(NEURON_KINDS)} (default: the actor's)", choices=list(NEURON_KINDS)))
+    timesteps: int | None = field(default=None, metadata=flag("spike timesteps T of a spiking actor (default 5)",
+                                                              metavar="T"))
+    dn_theta: str | None = field(default=None, metadata=flag(
+        "theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*", metavar="FILE"))
+    det_threshold: float | None = field(default=None, metadata=flag(
+        "threshold of the pop-det coding's pseudo-neurons (default 1.0, ilc-san 0.999; PopSAN: 0.999)", metavar="X"))
+    connections: str | None = field(default=None, metadata=flag(
+        "intra-layer connections of a spiking actor's output populations (ILC-SAN's and its ablations): intra "
+        "(J x J weights per population and a bias), none, no-bias, no-self and lateral (the diagonal masked), "
+        "no-lateral and self (one weight per neuron), bias (default: none, ilc-san intra)", choices=list(CONNECTIONS)))
+    readout: str | None = field(default=None, metadata=flag(
+        "how a spiking actor reads its output populations: rate (firing rates, group decoder), or the voltage of "
+        "non-spiking integrator neurons: last, mean, signed-max (largest magnitude, sign kept) (default: rate, "
+        "ilc-san last)", choices=list(READOUTS)))
+    batch_size: int = field(default=100, metadata=flag("minibatch per seed", metavar="N"))
+    buffer_size: int = field(default=1_000_000, metadata=flag("replay capacity per seed", metavar="N"))
+    gamma: float = field(default=0.99, metadata=flag("discount"))
+    tau: float = field(default=0.005, metadata=flag("Polyak factor"))
+    expl_noise: float = field(default=0.1, metadata=flag("exploration noise std"))
+    policy_noise: float = field(default=0.2, metadata=flag("target policy noise std"))
+    noise_clip: float = field(default=0.5, metadata=flag("target noise clip"))
+    policy_delay: int = field(default=2, metadata=flag("critic updates per actor update", metavar="N"))
+    actor_lr: float | None = field(default=None, metadata=flag(
+        "actor learning rate (default: 1e-3 for dan/pop-dan, 1e-4 spiking)", metavar="LR"))
+    critic_lr: float = field(default=1e-3, metadata=flag("critic learning rate", metavar="LR"))
+    checkpoint_every: int | None = field(default=None, metadata=flag(
+        "steps between checkpoints (default: at each evaluation); each writes only the replay transitions new "
+        "since the last", metavar="N"))
+    log_every: int = field(default=1000, metadata=flag("steps between progress.csv rows", metavar="N"))
+    device: str = field(default="cpu", metadata=flag("cpu or cuda"))
+    tensorboard: bool = field(default=False, metadata=flag("also write TensorBoard events", action="store_true"))
+    progress: bool = field(default=True, metadata=flag("no progress bar", flags=("--no-progress",),
+                                                       action="store_false"))
+    precision: str = field(default="fp32", metadata=flag(
+        "fp32, or bf16-mixed: the update's larger matrix products in bf16, fp32 weights, optimiser and neuron state",
+        choices=list(PRECISIONS)))
+    fused: bool | None = field(default=None, metadata=flag(
+        f"compile the TD3 update and the spiking neurons' timesteps (same results up to float rounding, faster, "
+        f"minutes of compilation on first use; default: on for runs of at least {AUTO_FUSE_STEPS} steps)",
+        action=argparse.BooleanOptionalAction))
+
+    def first_update_step(self) -> int:
+        """Gradient updates are made at the steps after this one (``update_start``; default the
+        end of the random phase)."""
+        return self.start_steps if self.update_start is None else self.update_start
+
+    def updates_at(self, step: int) -> int:
+        """How many gradient updates follow environment step ``step`` (1-based): ``update_every``
+        of them at every ``update_every``-th step after :meth:`first_update_step`, else none. With
+        ``update_every`` 1 (the default) one update per step, Fujimoto et al.'s schedule; PopSAN's is
+        50 updates after every 50 steps."""
+        if step <= self.first_update_step() and self.first_update_step() > 0:
+            return 0
+        return self.update_every if step % self.update_every == 0 else 0
+
+    def use_fused(self) -> bool:
+        """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
+        auto)."""
+        return self.total_steps >= AUTO_FUSE_STEPS if self.fused is None else self.fused
+
+    def validate(self) -> None:
+        """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
+        for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "precision"):
+            choices = _field(name).metadata["argparse"]["choices"]
+            if getattr(self, name) is not None and getattr(self, name) not in choices:
+                raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; choose one of: {', '.join(choices)}")
+        for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
+                     "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
+                     "critic_lr", "timesteps"):
+            if getattr(self, name) is not None and getattr(self, name) <= 0:
+                raise UserError(f"{flag_name(name)} must be a positive number, got {getattr(self, name)}")
+        for name in ("start_steps", "update_start", "expl_noise", "policy_noise", "noise_clip"):
+            if getattr(self, name) is not None and getattr(self, name) < 0:
+                raise UserError(f"{flag_name(name)} must be zero or positive, got {getattr(self, name)}")
+        if self.eval_every > self.total_steps:
+            raise UserError(f"--eval-every {self.eval_every} is larger than --total-steps {self.total_steps}: "
+                            f"the run would never be evaluated; lower --eval-every")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise UserError(f"--seeds must list distinct seeds, zero or positive, got {self.seeds}")
+        if self.buffer_size < 2:
+            raise UserError(f"--buffer-size must be at least 2 slots, got {self.buffer_size}")
+        for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
+            if not low <= getattr(self, name) <= high:
+                raise UserError(f"--{name} must lie in [{low}, {high}], got {getattr(self, name)}")
+        try:
+            torch.device(self.device)
+        except RuntimeError:
+            raise UserError(f"--device {self.device!r} is not a device PyTorch knows; use cpu or cuda") from None
+        if not issubclass(ACTORS[self.actor], SpikingActor) and any(getattr(self, k) is not None
+                                                                  for k in SPIKING_SETTINGS):
+            raise UserError(f"{', '.join(flag_name(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
+                            f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
+
+    def actor_options(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
+        opts: dict[str, Any] = {}
+        for name in ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout"):
+            if getattr(self, name) is not None:
+                opts[name] = getattr(self, name)
+        if self.dn_theta is not None:
+            from .analysis.clustering import load_theta
+
+            opts["theta"] = list(load_theta(Path(self.dn_theta)))
+        return opts
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+def _field(name: str) -> dataclasses.Field:
+    return FIELDS[name]
+
+
+def flag_name(name: str) -> str:
+    """The command-line flag of setting ``name``, e.g. ``--total-steps``."""
+    return _field(name).metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
+
+
+def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
+              defaults: dict[str, Any] | None = None, helps: dict[str, str] | None = None) -> None:
+    """Add the flags of the settings ``names`` (default: all) to ``parser``, each with its help
+    and the default it stands for (``defaults`` override what the help shows, for a command with
+    other defaults; ``helps`` replace a help text). A flag not given leaves no attribute on the
+    parsed namespace (:func:`given_settings` collects the ones given)."""
+    shown = {f.name: f.default for f in FIELDS.values() if f.default is not dataclasses.MISSING}
+    shown.update(defaults or {})
+    for name in names or list(FIELDS):
+        meta = _field(name).metadata
+        options = dict(meta["argparse"])
+        flags = options.pop("flags", (flag_name(name),))
+        text = (helps or {}).get(name, meta["help"])
+        if shown.get(name) is not None and options.get("action") not in ("store_true", "store_false"):
+            text += f" (default {shown[name]})"
+        # choices are checked by TrainConfig.validate, whose error says what to do in one line
+        choices = options.pop("choices", None)
+        if choices is not None:
+            options.setdefault("metavar", "{" + ",".join(choices) + "}")
+        kind = _field(name).type
+        if "action" not in options:
+            options["type"] = int if "int" in kind else float if "float" in kind else str
+        parser.add_argument(*flags, dest=name, help=text, default=argparse.SUPPRESS, **options)
+
+
+def given_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings a parsed command line gave (flags added by :func:`add_flags`)."""
+    return {k: v for k, v in vars(args).items() if k in FIELDS}
+
+
+def from_record(record: dict[str, Any]) -> TrainConfig:
+    """The settings in a ``config.json`` record (or a checkpoint's); keys that are no setting are
+    ignored, and settings added since the record was written count at their defaults."""
+    return TrainConfig(**{k: v for k, v in record.items() if k in FIELDS})
+
+
+def read_config(run_dir: Path) -> TrainConfig:
+    """The settings stored in a run folder's ``config.json``. Raises :class:`UserError` when the
+    folder holds no run or its config.json is damaged."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise UserError(f"{run_dir} is not a run folder (no config.json); check the path given")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise UserError(f"{path} is damaged ({err}); the run cannot be resumed: start it again with --force") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path} is not an mdcsan run's config.json; start the run again with --force")
+    return from_record(data)
+
+
+def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
+    """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
+    :data:`RESUMABLE_CHANGES`)."""
+    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and getattr(stored, k) != getattr(new, k)]
+
+
+def with_protocol(settings: dict[str, Any]) -> dict[str, Any]:
+    """``settings`` (keyword arguments of :class:`TrainConfig`) with the values of its
+    ``protocol`` preset (:data:`PROTOCOLS`) filled in where the settings give none."""
+    name = settings.get("protocol")
+    if name is None:
+        return settings
+    if name not in PROTOCOLS:
+        raise UserError(f"unknown --protocol {name!r}; choose one of: {', '.join(PROTOCOLS)}")
+    preset = dict(PROTOCOLS[name])
+    actor = ACTORS.get(settings.get("actor", TrainConfig.actor))
+    if actor is not None and issubclass(actor, SpikingActor):
+        preset.update(SPIKING_PROTOCOLS.get(name, {}))
+    return {**preset, **settings}
+
+
+def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfig:
+    """Defaults, overridden by the run's stored settings when resuming, then by the flags given.
+    A resume may only change :data:`RESUMABLE_CHANGES`; other differences are refused by name."""
+    if resume_dir is None:
+        return TrainConfig(**with_protocol(given))
+    base = read_config(resume_dir)
+    new = dataclasses.replace(base, **given)
+    changed = changed_settings(base, new)
+    if changed:
+        diffs = ", ".join(f"{flag_name(k)} (run: {getattr(base, k)!r}, given: {given[k]!r})" for k in changed)
+        raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; drop these flags, or start a "
+                        "new run folder")
+    return new
