@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # `mdcsan bench` of an earlier commit and of the working tree, interleaved (old, new, old, new, ...)
 # so that both see the same phases of a machine whose speed drifts.
-# Usage: bash benchmarks/ab_commits.sh OLD_COMMIT [ROUNDS] > benchmarks/results/ab-OLD-vs-NEW-DATE.txt
+# Usage: bash benchmarks/ab_commits.sh OLD_COMMIT [ROUNDS] > benchmarks/results/ab/ab-OLD-vs-NEW-DATE.txt
 # Run from the repository root in the environment that has mdcsan installed; the old commit is
 # checked out into a temporary worktree and imported through PYTHONPATH.
 set -euo pipefail

@@ -23,7 +23,7 @@ def test_shapes_and_bounds(name):
 
 
 def test_sizes_follow_design():
-    # DESIGN.md section 2: hidden 256, 256; J = 10 per state dim; M * 10 output neurons
+    # docs/design.md, 'Actors and critics': hidden 256, 256; J = 10 per state dim; M * 10 output neurons
     dan = make_actor("dan", OBS, ACT)
     assert n_params(dan) == (OBS * 256 + 256) + (256 * 256 + 256) + (256 * ACT + ACT)
     san = make_actor("mdc-san", OBS, ACT)

@@ -1,4 +1,4 @@
-"""The neuron equations, pinned by hand-computed values (DESIGN.md section 2, Algorithm 1)."""
+"""The neuron equations, pinned by hand-computed values (docs/design.md, 'Neurons'; the paper's Algorithm 1)."""
 
 import numpy as np
 import pytest

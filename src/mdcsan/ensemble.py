@@ -1,4 +1,4 @@
-"""The seed dimension (DESIGN.md section 4): layers whose every tensor carries a leading seed axis E.
+"""The seed dimension (docs/design.md, 'The seed axis'): layers whose every tensor carries a leading seed axis E.
 
 Member k of an E-member layer is initialised from seed k's own generator, so it holds exactly the
 parameters a one-member layer built from the same generator state holds.

@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike
 
 from ..neurons import THETA_STAR, simulate
 
-#: Neuron constants of DESIGN.md section 2, passed explicitly to ``simulate`` so the figures and
+#: Neuron constants of docs/design.md, 'Neurons', passed explicitly to ``simulate`` so the figures and
 #: the equilibria use the same values.
 CURRENT_DECAY = 0.5
 VOLTAGE_DECAY = 0.75

@@ -8,7 +8,7 @@ actor, one pass for an MLP):
   ``spikes`` is the number of spikes its ``in`` inputs emit over the T steps. A layer fed by analog
   values costs ``in * out`` multiply-accumulates (MAC). With the ``pop`` coding the first layer's
   input ``A`` is the same at every step, so ``W1 A + b1`` is computed once per forward pass
-  (hoisted, DESIGN.md section 5): ``in * out`` MACs, reported as ``mac``; the naive figure, the same
+  (hoisted, docs/design.md, 'Fast paths'): ``in * out`` MACs, reported as ``mac``; the naive figure, the same
   product recomputed at each of the T steps, ``T * in * out``, is reported as ``mac_naive``.
 - **Encoder** (population actors): one MAC per Gaussian activation, ``N * J`` (its ``exp`` is not
   costed separately); ``poi``: one MAC per state dimension for the linear map onto [0, 1].
