@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from mdcsan.replay import NORM_EPS, ReplayStore, RunningNorm
+from mdcsan.replay import NORM_EPS, Batch, ReplayStore, RunningNorm
 
 
 def fill(store, episodes, obs_dim=3, act_dim=2, seed=0):
@@ -40,11 +40,20 @@ def test_samples_are_exactly_the_stored_transitions():
     batch = store.sample(500, torch.Generator().manual_seed(0))
     for k in range(2):
         known = {as_key(*tr) for tr in transitions[k]}
-        seen = {as_key(batch["obs"][k, i], batch["act"][k, i], batch["rew"][k, i], batch["term"][k, i],
-                       batch["next_obs"][k, i]) for i in range(500)}
+        seen = {as_key(batch.obs[k, i], batch.act[k, i], batch.rew[k, i], batch.term[k, i],
+                       batch.next_obs[k, i]) for i in range(500)}
         assert seen <= known
         assert len(seen) == 16  # every transition reachable, none across an episode boundary
-    assert batch["term"].sum() > 0
+    assert batch.term.sum() > 0
+
+
+def test_sample_is_a_batch_of_the_documented_shapes():
+    store = ReplayStore(2, 3, 4, capacity=50)
+    fill(store, [(6, True)], act_dim=4)
+    batch = store.sample(7, torch.Generator().manual_seed(0))
+    assert isinstance(batch, Batch) and batch._fields == ("obs", "next_obs", "act", "rew", "term")
+    assert [tuple(t.shape) for t in batch] == [(2, 7, 3), (2, 7, 3), (2, 7, 4), (2, 7), (2, 7)]
+    assert all(t.dtype == torch.float32 for t in batch)
 
 
 def test_sampling_an_empty_store_raises_instead_of_looping():
@@ -70,7 +79,7 @@ def test_ring_overwrites_oldest():
     store = ReplayStore(1, 3, 2, capacity=8)
     transitions = fill(store, [(20, False)])
     batch = store.sample(300, torch.Generator().manual_seed(1))
-    seen = {as_key(batch["obs"][0, i], batch["act"][0, i]) for i in range(300)}
+    seen = {as_key(batch.obs[0, i], batch.act[0, i]) for i in range(300)}
     recent = {as_key(o, a) for o, a, *_ in transitions[0][-6:]}
     assert seen <= recent and len(seen) >= 6 - 1
 

@@ -3,12 +3,11 @@
 import copy
 
 import pytest
-
 import torch
 
 from mdcsan.actors import make_actor
 from mdcsan.critics import TwinCritic
-from mdcsan.replay import RunningNorm
+from mdcsan.replay import Batch, RunningNorm
 from mdcsan.td3 import TD3, AdamStep, TD3Config
 
 
@@ -22,9 +21,9 @@ def build(name="dan", seeds=(0, 1, 2), obs_dim=5, act_dim=2):
 
 def batch(e, b=16, obs_dim=5, act_dim=2, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return {"obs": torch.randn(e, b, obs_dim, generator=g), "next_obs": torch.randn(e, b, obs_dim, generator=g),
-            "act": torch.rand(e, b, act_dim, generator=g) * 2 - 1, "rew": torch.randn(e, b, generator=g),
-            "term": (torch.rand(e, b, generator=g) < 0.2).float()}
+    return Batch(obs=torch.randn(e, b, obs_dim, generator=g), next_obs=torch.randn(e, b, obs_dim, generator=g),
+                 act=torch.rand(e, b, act_dim, generator=g) * 2 - 1, rew=torch.randn(e, b, generator=g),
+                 term=(torch.rand(e, b, generator=g) < 0.2).float())
 
 
 def members(td3, seeds):
@@ -39,10 +38,10 @@ def test_seeds_are_independent_to_the_bit():
     for name in ("dan", "mdc-san"):
         a, b = build(name), build(name)
         x = batch(3)
-        y = {k: v.clone() for k, v in x.items()}
-        y["obs"][2] += 1.0  # change seed 2's batch only
-        y["next_obs"][2] = 7.0
-        y["rew"][2] *= -3
+        y = Batch(*(v.clone() for v in x))
+        y.obs[2] += 1.0  # change seed 2's batch only
+        y.next_obs[2] = 7.0
+        y.rew[2] *= -3
         for _ in range(3):
             torch.manual_seed(0)
             a.update(x)
@@ -55,22 +54,33 @@ def test_seeds_are_independent_to_the_bit():
 
 def test_termination_ends_bootstrapping_truncation_does_not():
     td3 = build(seeds=(0,))
-    x = batch(1, b=4)
-    x["term"] = torch.tensor([[1.0, 0.0, 1.0, 0.0]])
+    x = batch(1, b=4)._replace(term=torch.tensor([[1.0, 0.0, 1.0, 0.0]]))
     with torch.no_grad():
-        nxt = td3.norm.normalize(x["next_obs"])
+        nxt = td3.norm.normalize(x.next_obs)
         torch.manual_seed(3)
-        noise = (torch.randn_like(x["act"]) * 0.2).clamp(-0.5, 0.5)
+        noise = (torch.randn_like(x.act) * 0.2).clamp(-0.5, 0.5)
         q1, q2 = td3.critic_target(nxt, (td3.actor_target(nxt) + noise).clamp(-1, 1))
-        expected = x["rew"] + 0.99 * (1 - x["term"]) * torch.minimum(q1, q2)
-    obs = td3.norm.normalize(x["obs"])
+        expected = x.rew + 0.99 * (1 - x.term) * torch.minimum(q1, q2)
+    obs = td3.norm.normalize(x.obs)
     before = copy.deepcopy(td3.critic)
-    q1_now, q2_now = before(obs, x["act"])
+    q1_now, q2_now = before(obs, x.act)
     expected_loss = ((q1_now - expected) ** 2).mean() + ((q2_now - expected) ** 2).mean()
     torch.manual_seed(3)
     metrics = td3.update(x)
     torch.testing.assert_close(metrics["critic_loss"], expected_loss.detach().view(1))
-    assert torch.equal(expected[0, [0, 2]], x["rew"][0, [0, 2]])
+    assert torch.equal(expected[0, [0, 2]], x.rew[0, [0, 2]])
+
+
+def test_update_takes_a_mapping_of_the_batch_fields():
+    """A mapping with the :class:`Batch` field names updates exactly as the batch of them."""
+    a, b = build(seeds=(0, 1)), build(seeds=(0, 1))
+    x = batch(2)
+    torch.manual_seed(0)
+    ma = a.update(x)
+    torch.manual_seed(0)
+    mb = b.update(x._asdict())
+    assert all(torch.equal(ma[k], mb[k]) for k in ma)
+    assert all(torch.equal(p, q) for p, q in zip(members(a, [0, 1]), members(b, [0, 1])))
 
 
 def test_policy_delay_and_polyak():
@@ -115,6 +125,7 @@ def test_bf16_mixed_update_tracks_fp32():
 
 def test_unknown_precision():
     import pytest
+
     from mdcsan.td3 import TD3Config
 
     b = build()
@@ -141,7 +152,7 @@ def test_compiled_update_equals_plain(name, neuron):
         if compiled:
             td3.compile()
         torch.manual_seed(0)
-        metrics = [td3.update({k: v.double() for k, v in batch(2, seed=s).items()}) for s in range(3)]
+        metrics = [td3.update(Batch(*(v.double() for v in batch(2, seed=s)))) for s in range(3)]
         runs.append((metrics, td3))
     (m_plain, plain), (m_comp, comp) = runs
     for a, b in zip(m_plain, m_comp):

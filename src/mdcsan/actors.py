@@ -3,32 +3,43 @@
 output populations and non-spiking output neurons.
 
 Every actor maps normalised observations ``[E, B, obs_dim]`` to actions ``[E, B, act_dim]`` in
-``[-act_limit, act_limit]``, E = number of seeds (DESIGN.md section 4). Build them with
-:func:`make_actor`.
+``[-act_limit, act_limit]``, E = number of seeds (docs/design.md, 'The seed axis'). Build them with
+:func:`make_actor`; each actor's options and their defaults are data (:attr:`Actor.defaults`,
+:data:`SPIKING_DEFAULTS`), read by :func:`default_options` and :func:`actor_options`.
 """
 
 from __future__ import annotations
 
 import abc
-import inspect
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
 
-from .coding import (GroupDecoder, PopEncoder, check_coding, check_readout, integrator_voltages,
-                     poisson_probability, spike_trains, voltage_readout)
+from .coding import (
+    GroupDecoder,
+    PopEncoder,
+    check_coding,
+    check_readout,
+    integrator_voltages,
+    poisson_probability,
+    spike_trains,
+    voltage_readout,
+)
 from .ensemble import EnsembleLinear, EnsembleMLP, normal_, seed_generators, uniform_
-from .neurons import DN, LIF, NEURON_KINDS, THETA_STAR, LearnableDN, recurrent_input, run_layer_fast
+from .neurons import NEURONS, THETA_STAR, recurrent_input, run_layer_fast
 
 
 class Actor(nn.Module, abc.ABC):
-    """Common surface: ``name``, ``config`` (to rebuild it), ``seeds``, ``default_lr``."""
+    """Common surface: ``name``, ``config`` (to rebuild it), ``seeds``, ``default_lr``, and
+    ``defaults``: the options the constructor takes after ``seeds``, with their defaults (the
+    constructor's defaults are read from it)."""
 
     name: str = ""
     default_lr: float = 1e-3
+    defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, obs_dim: int, act_dim: int, act_limit: float, seeds: Sequence[int], options: dict) -> None:
         super().__init__()
@@ -66,8 +77,10 @@ class DAN(Actor):
 
     name = "dan"
     default_lr = 1e-3
+    defaults = {"hidden_sizes": (256, 256)}
 
-    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), hidden_sizes: Sequence[int] = (256, 256)):
+    def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
+                 hidden_sizes: Sequence[int] = defaults["hidden_sizes"]) -> None:
         super().__init__(obs_dim, act_dim, act_limit, seeds, {"hidden_sizes": list(hidden_sizes)})
         gens = seed_generators(self.seeds, "actor")
         self.mlp = EnsembleMLP([obs_dim, *hidden_sizes, act_dim], gens)
@@ -83,10 +96,13 @@ class PopDAN(Actor):
 
     name = "pop-dan"
     default_lr = 1e-3
+    defaults = {"hidden_sizes": (256, 256), "pop_size": 10, "out_pop_size": 10, "sigma_init": math.sqrt(0.15),
+                "mu_range": (-3.0, 3.0)}
 
-    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), hidden_sizes: Sequence[int] = (256, 256),
-                 pop_size: int = 10, out_pop_size: int = 10, sigma_init: float = math.sqrt(0.15),
-                 mu_range: Sequence[float] = (-3.0, 3.0)):
+    def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
+                 hidden_sizes: Sequence[int] = defaults["hidden_sizes"], pop_size: int = defaults["pop_size"],
+                 out_pop_size: int = defaults["out_pop_size"], sigma_init: float = defaults["sigma_init"],
+                 mu_range: Sequence[float] = defaults["mu_range"]) -> None:
         super().__init__(obs_dim, act_dim, act_limit, seeds,
                          {"hidden_sizes": list(hidden_sizes), "pop_size": pop_size, "out_pop_size": out_pop_size,
                           "sigma_init": sigma_init, "mu_range": list(mu_range)})
@@ -98,14 +114,6 @@ class PopDAN(Actor):
     def forward_with_stats(self, obs):
         self.check_obs(obs)
         return self.act_limit * torch.tanh(self.decoder(self.mlp(self.encoder(obs)))), {}
-
-
-def _make_neuron(kind: str, size: int, gens, threshold, window, current_decay, voltage_decay, theta) -> nn.Module:
-    if kind == "dn":
-        return DN(theta, current_decay, threshold, window)
-    if kind == "lif":
-        return LIF(current_decay, voltage_decay, threshold, window)
-    return LearnableDN(size, gens, current_decay, threshold, window)
 
 
 #: ILC-SAN's intra-layer connections of the output populations and its ablations (spec 1.3,
@@ -203,6 +211,20 @@ class IntraLayer(nn.Module):
         return out
 
 
+#: The options of a spiking actor and their defaults, MDC-SAN's: ``pop``
+#: coding with ``pop_size`` Gaussian receptive fields per observation dimension (Eq. 1), 2nd-order
+#: dynamic neurons with theta* (Eqs. 7-8), T = 5 timesteps, two hidden layers of 256, an output
+#: population of ``out_pop_size`` neurons per action dimension read by its firing rate, spikes at
+#: ``threshold`` with a pseudo-gradient window of ``window`` (Eq. 11). :class:`LIFSAN` and
+#: :class:`ILCSAN` override some (their ``defaults``).
+SPIKING_DEFAULTS: dict[str, Any] = {
+    "coding": "pop", "neuron": "dn", "timesteps": 5, "pop_size": 10, "out_pop_size": 10,
+    "hidden_sizes": (256, 256), "threshold": 0.5, "window": 0.5, "current_decay": 0.5, "voltage_decay": 0.75,
+    "theta": THETA_STAR, "det_threshold": 1.0, "sigma_init": math.sqrt(0.15), "mu_range": (-3.0, 3.0),
+    "connections": "none", "readout": "rate", "readout_decay": 1.0,
+}
+
+
 class SpikingActor(Actor):
     """Population-coded spiking actor (MDC-SAN with DNs, PopSAN with LIF, ILC-SAN): encoder, input
     coding, hidden spiking layers, an output population of ``act_dim * out_pop_size`` spiking
@@ -223,20 +245,24 @@ class SpikingActor(Actor):
 
     name = "spiking"
     default_lr = 1e-4
+    defaults = SPIKING_DEFAULTS
 
-    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), coding: str = "pop", neuron: str = "dn",
-                 timesteps: int = 5, pop_size: int = 10, out_pop_size: int = 10,
-                 hidden_sizes: Sequence[int] = (256, 256), threshold: float = 0.5, window: float = 0.5,
-                 current_decay: float = 0.5, voltage_decay: float = 0.75,
-                 theta: Sequence[float] = THETA_STAR, det_threshold: float = 1.0,
-                 sigma_init: float = math.sqrt(0.15), mu_range: Sequence[float] = (-3.0, 3.0),
-                 connections: str = "none", readout: str = "rate", readout_decay: float = 1.0):
+    def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
+                 coding: str = defaults["coding"], neuron: str = defaults["neuron"],
+                 timesteps: int = defaults["timesteps"], pop_size: int = defaults["pop_size"],
+                 out_pop_size: int = defaults["out_pop_size"], hidden_sizes: Sequence[int] = defaults["hidden_sizes"],
+                 threshold: float = defaults["threshold"], window: float = defaults["window"],
+                 current_decay: float = defaults["current_decay"], voltage_decay: float = defaults["voltage_decay"],
+                 theta: Sequence[float] = defaults["theta"], det_threshold: float = defaults["det_threshold"],
+                 sigma_init: float = defaults["sigma_init"], mu_range: Sequence[float] = defaults["mu_range"],
+                 connections: str = defaults["connections"], readout: str = defaults["readout"],
+                 readout_decay: float = defaults["readout_decay"]) -> None:
         check_coding(coding)
         check_readout(readout)
         if connections not in CONNECTIONS:
             raise ValueError(f"unknown connections {connections!r}; allowed: {', '.join(CONNECTIONS)}")
-        if neuron not in NEURON_KINDS:
-            raise ValueError(f"unknown neuron {neuron!r}; allowed: {', '.join(NEURON_KINDS)}")
+        if neuron not in NEURONS:
+            raise ValueError(f"unknown neuron {neuron!r}; allowed: {', '.join(NEURONS)}")
         if timesteps < 1:
             raise ValueError(f"timesteps must be at least 1, got {timesteps}")
         super().__init__(obs_dim, act_dim, act_limit, seeds, {
@@ -258,8 +284,10 @@ class SpikingActor(Actor):
         sizes = [in_size, *hidden_sizes, act_dim * out_pop_size]
         self.layers = nn.ModuleList(EnsembleLinear(a, b, gens) for a, b in zip(sizes[:-1], sizes[1:]))
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
+        kind = NEURONS[neuron]
         self.neurons = nn.ModuleList(
-            _make_neuron(neuron, n, gens, threshold, window, current_decay, voltage_decay, tuple(theta))
+            kind.build(size=n, generators=gens, threshold=threshold, window=window, current_decay=current_decay,
+                       voltage_decay=voltage_decay, theta=tuple(theta))
             for n in sizes[1:]
         )
         self.layer_names = [f"hidden{i + 1}" for i in range(len(hidden_sizes))] + ["output"]
@@ -370,8 +398,10 @@ class LIFSAN(SpikingActor):
     """The spiking actor with LIF neurons (PopSAN's neuron), ``pop`` coding by default."""
 
     name = "lif-san"
+    defaults = {**SPIKING_DEFAULTS, "neuron": "lif"}
 
-    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), neuron: str = "lif", **options):
+    def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
+                 neuron: str = defaults["neuron"], **options: Any) -> None:
         super().__init__(obs_dim, act_dim, act_limit, seeds, neuron=neuron, **options)
 
 
@@ -394,9 +424,13 @@ class ILCSAN(SpikingActor):
     multiply-accumulates (``mdcsan energy``)."""
 
     name = "ilc-san"
+    defaults = {**SPIKING_DEFAULTS, "coding": "pop-det", "neuron": "lif", "det_threshold": 0.999,
+                "connections": "intra", "readout": "last"}
 
-    def __init__(self, obs_dim, act_dim, act_limit=1.0, seeds=(0,), coding: str = "pop-det", neuron: str = "lif",
-                 det_threshold: float = 0.999, connections: str = "intra", readout: str = "last", **options):
+    def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
+                 coding: str = defaults["coding"], neuron: str = defaults["neuron"],
+                 det_threshold: float = defaults["det_threshold"], connections: str = defaults["connections"],
+                 readout: str = defaults["readout"], **options: Any) -> None:
         super().__init__(obs_dim, act_dim, act_limit, seeds, coding=coding, neuron=neuron,
                          det_threshold=det_threshold, connections=connections, readout=readout, **options)
 
@@ -406,26 +440,16 @@ ACTORS: dict[str, type[Actor]] = {"dan": DAN, "pop-dan": PopDAN, "mdc-san": MDCS
 
 
 def actor_options(name: str) -> set[str]:
-    """The option names ``make_actor(name, ...)`` accepts: a spiking actor's own and those of
-    :class:`SpikingActor`."""
-    cls = ACTORS[name]
-    targets = [cls, SpikingActor] if issubclass(cls, SpikingActor) else [cls]
-    fixed = {"self", "obs_dim", "act_dim", "act_limit", "seeds"}
-    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
-    return {p.name for klass in targets for p in inspect.signature(klass.__init__).parameters.values()
-            if p.kind in named} - fixed
+    """The option names ``make_actor(name, ...)`` accepts (those of its :attr:`Actor.defaults`;
+    for a spiking actor, those of :data:`SPIKING_DEFAULTS`)."""
+    return set(ACTORS[name].defaults)
 
 
 def default_options(name: str) -> dict[str, Any]:
     """The options an actor ``name`` is built with when ``make_actor`` is given none, e.g.
-    ``{"coding": "pop", "neuron": "dn", ...}`` for ``mdc-san``; ``{}`` for the MLP actors' extras."""
-    cls = ACTORS[name]
-    values: dict[str, Any] = {}
-    for klass in reversed([cls, SpikingActor] if issubclass(cls, SpikingActor) else [cls]):
-        for p in inspect.signature(klass.__init__).parameters.values():
-            if p.default is not inspect.Parameter.empty and p.name not in ("act_limit", "seeds"):
-                values[p.name] = p.default
-    return values
+    ``{"coding": "pop", "neuron": "dn", ...}`` for ``mdc-san``; ``{"hidden_sizes": (256, 256)}``
+    for ``dan``. A new dict (:attr:`Actor.defaults` of its class)."""
+    return dict(ACTORS[name].defaults)
 
 
 def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),

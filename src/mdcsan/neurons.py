@@ -8,7 +8,8 @@ tensor share one shape (``[..., N]``); DN parameters broadcast against it.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -25,8 +26,6 @@ LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
     "theta_r": (-0.2, 0.2),
     "theta_s": (0.0, 0.4),
 }
-
-NEURON_KINDS = ("dn", "lif", "dn-learnable")
 
 
 def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5, surrogate: bool = True) -> Tensor:
@@ -185,6 +184,42 @@ class LearnableDN(DN):
     def thetas(self) -> Tensor:
         """``[4, E, 1, N]``: broadcasts against layer tensors ``[E, B, N]``."""
         return self.theta_param.transpose(0, 1).unsqueeze(2)
+
+
+@dataclass(frozen=True)
+class NeuronKind:
+    """What one kind of neuron (a value of the spiking actors' ``neuron`` option) is.
+
+    ``module``: its class, whose ``kind`` attribute is the registry key. ``options``: the
+    constructor's parameters, by keyword, that :meth:`build` passes on (the neuron settings, and
+    for a learnable theta the layer's ``size`` and the seeds' ``generators``). ``second_order``: a
+    2nd-order dynamic neuron (state C, V, U; :func:`dn_step`) rather than a LIF (C, V;
+    :func:`lif_step`). ``learnable_theta``: its theta is a trainable parameter per seed and neuron
+    (:meth:`DN.thetas` a tensor) rather than one fixed 4-tuple.
+    """
+
+    module: type[nn.Module]
+    options: tuple[str, ...]
+    second_order: bool
+    learnable_theta: bool
+
+    def build(self, **settings: Any) -> nn.Module:
+        """The neurons of one layer, from ``settings`` holding at least :attr:`options` (the
+        others are ignored)."""
+        return self.module(**{name: settings[name] for name in self.options})
+
+
+#: The neuron kinds by name: fixed-theta DN (the paper's theta*), LIF, and the learnable DN.
+NEURONS: dict[str, NeuronKind] = {
+    DN.kind: NeuronKind(DN, ("theta", "current_decay", "threshold", "window"), second_order=True,
+                        learnable_theta=False),
+    LIF.kind: NeuronKind(LIF, ("current_decay", "voltage_decay", "threshold", "window"), second_order=False,
+                         learnable_theta=False),
+    LearnableDN.kind: NeuronKind(LearnableDN, ("size", "generators", "current_decay", "threshold", "window"),
+                                 second_order=True, learnable_theta=True),
+}
+#: The names of :data:`NEURONS`, in its order.
+NEURON_KINDS: tuple[str, ...] = tuple(NEURONS)
 
 
 def recurrent_input(spikes: Tensor, weight: Tensor) -> Tensor:
@@ -384,18 +419,18 @@ def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: boo
     V of each step (and U for learnable DNs): the same spikes, the same gradients (tested, with
     and without ``recurrent`` weights, whose gradient it returns too), a fraction of the memory
     traffic. The training path of the spiking actors."""
-    if neuron.kind == "lif":
+    kind = NEURONS[neuron.kind]
+    if not kind.second_order:
         return _LIFChain.apply(syn, recurrent, neuron, timesteps, constant)[0]
-    theta = neuron.thetas()
-    return _DNChain.apply(syn, theta if isinstance(theta, Tensor) else None, recurrent, neuron, timesteps,
-                          constant)[0]
+    theta = neuron.thetas() if kind.learnable_theta else None
+    return _DNChain.apply(syn, theta, recurrent, neuron, timesteps, constant)[0]
 
 
 def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:
     """Run one neuron type on a given synaptic input, for analysis and figures.
 
     Args:
-        kind: ``"lif"`` or ``"dn"``.
+        kind: ``"lif"`` or ``"dn"``: a kind of :data:`NEURONS` with a fixed theta.
         x: synaptic input ``W x + b`` per timestep, shape ``[T]`` or ``[T, N]``.
         params: ``current_decay``, ``threshold``, ``window`` (both); ``voltage_decay`` (lif);
             ``theta`` (dn, a 4-tuple).
@@ -404,17 +439,16 @@ def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:
         ``"current"``, ``"v"`` (after the step's update, before the next reset), ``"spikes"``, and
         ``"u"`` for dn; each shaped like ``x``. State starts at zero.
     """
-    allowed = {"lif": {"current_decay", "voltage_decay", "threshold", "window"},
-               "dn": {"current_decay", "threshold", "window", "theta"}}
-    if kind not in allowed:
+    if kind not in NEURONS or NEURONS[kind].learnable_theta:
         raise ValueError(f"unknown neuron kind {kind!r}; allowed: 'lif', 'dn'")
-    unknown = set(params) - allowed[kind]
+    allowed = set(NEURONS[kind].options)
+    unknown = set(params) - allowed
     if unknown:
-        raise ValueError(f"unknown parameters {sorted(unknown)} for {kind!r}; allowed: {sorted(allowed[kind])}")
+        raise ValueError(f"unknown parameters {sorted(unknown)} for {kind!r}; allowed: {sorted(allowed)}")
     xs = torch.as_tensor(np.asarray(x, dtype=np.float64))
     if xs.ndim not in (1, 2):
         raise ValueError(f"x must have shape [T] or [T, N], got {tuple(xs.shape)}")
-    neuron = LIF(**params) if kind == "lif" else DN(**params)
+    neuron = NEURONS[kind].module(**params)
     state = neuron.initial_state(xs[0])
     fields = state._fields
     trace: dict[str, list[Tensor]] = {f: [] for f in fields}

@@ -10,6 +10,8 @@ of the next episode takes the slot after it. So one transition costs one observa
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -24,6 +26,22 @@ NORM_EPS = float(np.finfo(np.float32).eps)
 OBS_NORMS = ("clip", "running", "none")
 #: Normalised components beyond this many running standard deviations are what ``clip`` clips.
 CLIP_STD = 3.0
+
+
+class Batch(NamedTuple):
+    """``B`` transitions per seed, what :meth:`ReplayStore.sample` returns and
+    :meth:`~mdcsan.td3.TD3.update` takes: E seeds, B transitions, raw (unnormalised) observations."""
+
+    #: Observations the transitions start from, ``[E, B, obs_dim]``.
+    obs: Tensor
+    #: Observations they lead to, ``[E, B, obs_dim]``.
+    next_obs: Tensor
+    #: Actions taken, in [-1, 1], ``[E, B, act_dim]``.
+    act: Tensor
+    #: Rewards, ``[E, B]``.
+    rew: Tensor
+    #: 1 where the transition ended its episode by termination (not truncation), else 0, ``[E, B]``.
+    term: Tensor
 
 
 class RunningNorm:
@@ -167,10 +185,9 @@ class ReplayStore:
     #: Rejection rounds after which :meth:`sample` checks that no seed's store is empty.
     EMPTY_CHECK_ROUNDS = 16
 
-    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> dict[str, Tensor]:
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
         """``batch_size`` transitions per seed, uniformly over each seed's stored transitions
-        (rejection sampling over slots). Returns raw ``obs``/``next_obs`` ``[E, B, obs_dim]``,
-        ``act`` ``[E, B, act_dim]``, ``rew`` and ``term`` ``[E, B]``."""
+        (rejection sampling over slots), as a :class:`Batch` (B = ``batch_size``)."""
         filled = torch.clamp(self.written, max=self.capacity).unsqueeze(1)
         chosen = torch.empty(self.n_seeds, batch_size, dtype=torch.long, device=self.device)
         missing = torch.ones(self.n_seeds, batch_size, dtype=torch.bool, device=self.device)
@@ -187,8 +204,8 @@ class ReplayStore:
             missing &= ~ok
         nxt = (chosen + 1) % self.capacity
         rows = self._rows.unsqueeze(1)
-        return {"obs": self.obs[rows, chosen], "next_obs": self.obs[rows, nxt], "act": self.act[rows, chosen],
-                "rew": self.rew[rows, chosen], "term": self.term[rows, chosen]}
+        return Batch(obs=self.obs[rows, chosen], next_obs=self.obs[rows, nxt], act=self.act[rows, chosen],
+                     rew=self.rew[rows, chosen], term=self.term[rows, chosen])
 
     # ----- persistence -----------------------------------------------------------------------
     #: The per-slot tensors, in the order chunks store them.

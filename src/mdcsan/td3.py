@@ -1,21 +1,21 @@
 """The TD3 update (Fujimoto et al. 2018) for E seeds at once.
 
 Every loss is the sum over seeds of that seed's mean loss, so no seed's gradient depends on another
-seed's data, and Adam (elementwise) keeps the seeds independent (DESIGN.md section 4).
+seed's data, and Adam (elementwise) keeps the seeds independent (docs/design.md, 'The seed axis').
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from .replay import RunningNorm
-
+from .replay import Batch, RunningNorm
+from .torch_ops import adam_step_, lerp_, raise_recompile_limit, with_own_code
 
 PRECISIONS = ("fp32", "bf16-mixed")
 
@@ -27,13 +27,14 @@ def _set_grads(params: list[Tensor], grads: tuple[Tensor, ...]) -> None:
 
 class AdamStep:
     """``opt.step()`` of a ``torch.optim.Adam(fused=True)`` with one parameter group on one device,
-    calling the fused kernel on tensor lists gathered once. Adam's own step sorts its tensors by
-    device and dtype on every call, which at one seed costs more than the kernel does. Takes
-    Adam's own step while the optimiser state is not yet created and whenever a parameter has no
-    gradient (Adam skips such parameters). ``opt.load_state_dict`` replaces the optimiser's state
-    (and its group, so the group's settings are read on every call); the lists are gathered again
-    when the state they came from is no longer the optimiser's. Bitwise equal to ``opt.step()``
-    (tested)."""
+    calling the fused kernel on tensor lists gathered once (:func:`~mdcsan.torch_ops.adam_step_`).
+    Adam's own step sorts its tensors by device and dtype on every call, which at one seed costs
+    more than the kernel does. Takes Adam's own step while the optimiser state is not yet created
+    and whenever a parameter has no gradient (Adam skips such parameters).
+    ``opt.load_state_dict`` replaces the optimiser's state (and its group, so the group's settings
+    are read on every call); the lists are gathered again when the state they came from is no
+    longer the optimiser's. Bitwise equal to ``opt.step()`` (tested); within float rounding of it
+    on ``adam_step_``'s public-API fallback."""
 
     def __init__(self, opt: torch.optim.Adam) -> None:
         group = opt.param_groups[0]
@@ -57,10 +58,8 @@ class AdamStep:
                 self.source = self.opt.state
             return
         exp_avgs, exp_avg_sqs, steps = self.lists
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
-                           beta1=group["betas"][0], beta2=group["betas"][1], weight_decay=group["weight_decay"],
-                           eps=group["eps"], maximize=False)
+        adam_step_(params, grads, exp_avgs, exp_avg_sqs, steps, lr=group["lr"], beta1=group["betas"][0],
+                   beta2=group["betas"][1], weight_decay=group["weight_decay"], eps=group["eps"])
 
 
 Gradients = Callable[..., tuple[tuple[Tensor, ...], Any]]
@@ -101,9 +100,10 @@ def func_gradients(module: nn.Module, loss: Callable[..., Any]) -> Gradients:
     """:func:`autograd_gradients` for ``params = list(module.parameters())``, written as one
     function of tensors with ``torch.func.grad_and_value``. Called under ``torch.no_grad()`` and
     compiled, forward and backward pass become one inference graph: no autograd graph is built, no
-    backward pass is called, and TorchInductor fuses across the two (10-15% of a one-seed update,
-    DESIGN.md section 5). Only ``params`` are differentiated; other parameters the loss reads (the
-    critic's, in the actor's loss) are constants, as they are to :func:`autograd_gradients`."""
+    backward pass is called, and TorchInductor fuses across the two (10-15% of a one-seed update;
+    docs/design.md, 'Fast paths'). Only ``params`` are differentiated; other parameters the loss
+    reads (the critic's, in the actor's loss) are constants, as they are to
+    :func:`autograd_gradients`."""
     names = [name for name, _ in module.named_parameters()]
     bound = _Bound(module, loss)
 
@@ -117,9 +117,7 @@ def func_gradients(module: nn.Module, loss: Callable[..., Any]) -> Gradients:
 
     # a code object of its own for each loss: Dynamo keeps compiled graphs per code object, and two
     # losses sharing one would check each other's guards on every call
-    name = f"{getattr(loss, '__name__', 'loss')}_gradients"
-    grads.__code__ = grads.__code__.replace(co_name=name, co_qualname=name)
-    return grads
+    return with_own_code(grads, f"{getattr(loss, '__name__', 'loss')}_gradients")
 
 
 @dataclass
@@ -167,7 +165,7 @@ class TD3:
         of forward and backward pass (:func:`func_gradients`): the target, the actor's neuron
         chains and the critic's layers fuse into a few loops. Same results as the plain update
         (tested); the first update compiles (seconds with a warm cache, minutes cold)."""
-        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+        raise_recompile_limit(64)
         self._critic_grads = torch.no_grad()(
             torch.compile(func_gradients(self.critic, self.critic_loss), dynamic=False))
         self._actor_grads = torch.no_grad()(
@@ -196,18 +194,21 @@ class TD3:
         with self.autocast():
             return -self.critic.q1(obs, self.actor(obs)).mean(dim=1)
 
-    def update(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """One gradient step on a batch per seed (raw observations ``[E, B, obs_dim]``).
+    def update(self, batch: Batch | Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """One gradient step on a batch per seed (:class:`~mdcsan.replay.Batch`, raw observations
+        ``[E, B, obs_dim]``; a mapping with its field names as keys is taken as the batch of them).
 
         Returns per-seed metrics ``[E]``: ``critic_loss``, ``q_mean``, and on policy-update steps
         ``actor_loss``.
         """
         cfg = self.cfg
-        obs, next_obs = self.norm.normalize(batch["obs"]), self.norm.normalize(batch["next_obs"])
-        act = batch["act"]
+        if not isinstance(batch, Batch):
+            batch = Batch(**batch)
+        obs, next_obs = self.norm.normalize(batch.obs), self.norm.normalize(batch.next_obs)
+        act = batch.act
         noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-        grads, (critic_loss, q1) = self._critic_grads(self._critic_params, obs, next_obs, act, batch["rew"],
-                                                      batch["term"], noise)
+        grads, (critic_loss, q1) = self._critic_grads(self._critic_params, obs, next_obs, act, batch.rew,
+                                                      batch.term, noise)
         _set_grads(self._critic_params, grads)
         self._critic_step()
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.mean(dim=1)}
@@ -219,8 +220,8 @@ class TD3:
             _set_grads(self._actor_params, grads)
             self._actor_step()
             metrics["actor_loss"] = actor_loss.detach()
-            with torch.no_grad():  # Polyak averaging of both targets
-                torch._foreach_lerp_(self._polyak_targets, self._polyak_sources, cfg.tau)
+            with torch.no_grad():  # Polyak averaging of both targets: theta' = tau theta + (1 - tau) theta'
+                lerp_(self._polyak_targets, self._polyak_sources, cfg.tau)
         return metrics
 
     def state_dict(self) -> dict:
