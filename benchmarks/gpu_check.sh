@@ -192,7 +192,7 @@ for name in $cases; do
   precision=${name##*-}; rest=${name%-*}; seeds=${rest##*-}; actor=${rest%-*}
   [ "$precision" = bf16 ] && precision=bf16-mixed
   n=$steps; [ "$seeds" -ge 100 ] && n=$steps_100
-  cmd=("$py" -m mdcsan.cli bench --env Hopper-v5 --actor "$actor" --seeds "$seeds" --precision "$precision"
+  cmd=("$py" -m mdcsan.cli bench --env Hopper-v5 --actor "$actor" --seeds $(seq -s " " 0 $((seeds - 1))) --precision "$precision"
        --steps "$n" --warmup "$warmup" --eval-episodes 1 --device "$device" --json "${extra[@]}")
   l=$(left)
   if [ "$l" -lt "$min_case" ]; then

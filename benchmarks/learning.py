@@ -243,6 +243,7 @@ def sb3_run(env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: 
     env = make_env(env_id)
     evaluator = Evaluator(env_id, 1, eval_episodes)
     log = CsvLog(run_dir / "evaluations.csv", EVAL_FIELDS)
+    log.create()
     t0 = time.perf_counter()
 
     class Evaluate(BaseCallback):

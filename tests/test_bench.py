@@ -6,7 +6,7 @@ from mdcsan.cli import main
 
 
 def test_bench_json(capsys):
-    assert main(["bench", "--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "2", "--steps", "30",
+    assert main(["bench", "--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "0", "1", "--steps", "30",
                  "--warmup", "100", "--no-fused", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["seeds"] == 2 and r["actor"] == "mdc-san" and r["steps"] == 30
@@ -18,7 +18,7 @@ def test_bench_json(capsys):
 
 
 def test_bench_text(capsys):
-    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "1", "--steps", "20",
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "--steps", "20",
                  "--warmup", "100", "--buffer-size", "5000"]) == 0
     out = capsys.readouterr().out
     assert "seed-steps/s" in out and "GFLOP/s" in out and "peak RSS" in out
@@ -27,7 +27,7 @@ def test_bench_text(capsys):
 def test_bench_processes_split_the_seeds(capsys):
     """--processes runs disjoint blocks of seeds at once; the aggregate counts every timed seed-step
     over the span of all timed windows, so it is at most the sum of the processes' own rates."""
-    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "3", "--processes", "2",
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "2", "--processes", "2",
                  "--steps", "20", "--warmup", "100", "--no-fused", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     parts = r["per_process"]
@@ -40,5 +40,5 @@ def test_bench_processes_split_the_seeds(capsys):
 
 
 def test_bench_processes_need_a_seed_each(capsys):
-    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "2", "--processes", "3"]) != 0
-    assert "--processes must be between 1 and --seeds (2)" in capsys.readouterr().err
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--processes", "3"]) != 0
+    assert "--processes must be between 1 and the number of seeds (2)" in capsys.readouterr().err

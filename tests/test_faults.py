@@ -238,7 +238,7 @@ def test_a_task_whose_state_cannot_be_saved_resumes_from_an_episode_boundary(tmp
         assert trainer.replay.written.tolist() == (state["replay"]["written"] + 1).tolist()
         assert trainer.replay.starts[[0, 1], head].tolist() == [False, False]  # the old episode ends there
         assert trainer.replay.size().tolist() == [100, 100]  # and keeps its 100 transitions
-        assert trainer.ep_len.tolist() == [0, 0]
+        assert trainer.collect.ep_len.tolist() == [0, 0]
         assert trainer.train() == 0
     finally:
         trainer.close()
@@ -319,6 +319,7 @@ def test_a_log_row_cut_short_is_dropped_on_resume(tmp_path):
     """A crash or a full disk in the middle of a CSV row leaves no line end: the row goes, with the
     rows after the checkpoint's step, and appending goes on cleanly."""
     log = CsvLog(tmp_path / "evaluations.csv", EVAL_FIELDS)
+    log.create()
     log.write([{"seed": 3, "step": s, "return_mean": -1.5, "return_std": 0.0, "length_mean": 200, "wall_s": 1.0}
                for s in (100, 200)])
     with open(log.path, "a") as f:

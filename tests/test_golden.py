@@ -35,7 +35,8 @@ def test_training_run_matches_golden_logs(name: str, tmp_path: Path) -> None:
     run_dir = tmp_path / name
     # one thread: a reduction split over threads sums in another order
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", *COMMON, *RUNS[name], "--run-dir", str(run_dir)],
-                   check=True, env=env, capture_output=True)
+    proc = subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", *COMMON, *RUNS[name], "--run-dir",
+                           str(run_dir)], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
     for log in ("evaluations.csv", "progress.csv"):
         assert rows(run_dir / log) == rows(GOLDEN / name / log), f"{name}: {log} differs from tests/golden"

@@ -16,35 +16,40 @@ import queue
 import resource
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .actors import ACTORS
+from .config import TrainConfig, add_flags, given_settings
 from .errors import UserError
 from .experiment import seed_blocks
-from .td3 import PRECISIONS
-from .config import TrainConfig
-from .train import prepare_run
+from .train import Trainer, prepare_run
+
+#: The seeds ``mdcsan bench`` trains together unless told otherwise.
+DEFAULT_SEEDS = tuple(range(10))
+#: The training settings ``mdcsan bench`` takes, as flags of ``mdcsan train``.
+BENCHED = ("env", "actor", "seeds", "batch_size", "buffer_size", "eval_episodes", "device", "precision", "fused")
+#: Where ``mdcsan bench``'s defaults differ from training's.
+BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
 
-def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: int = 10, steps: int = 3000,
-              warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
-              eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100, first_seed: int = 0,
+def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[int] = DEFAULT_SEEDS,
+              steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
+              eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
               buffer_size: int = TrainConfig.buffer_size,
               ready: Callable[[], None] | None = None) -> dict[str, Any]:
-    """Measure ``steps`` training steps of seeds ``first_seed .. first_seed + seeds - 1`` after
-    ``warmup`` random steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
+    """Measure ``steps`` training steps of ``seeds`` trained together after ``warmup`` random
+    steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
     called between the warm-up and the timed steps. The replay store has training's capacity
     unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
     flat dict of figures (see ``mdcsan bench --help``)."""
-    if seeds < 1 or steps < 1 or warmup < batch_size:
-        raise UserError(f"need --seeds >= 1, --steps >= 1 and --warmup >= the batch size ({batch_size})")
+    if not seeds or steps < 1 or warmup < batch_size:
+        raise UserError(f"need at least one seed, --steps >= 1 and --warmup >= the batch size ({batch_size})")
     if threads:
         torch.set_num_threads(threads)
-    cfg = TrainConfig(env=env, actor=actor, seeds=list(range(first_seed, first_seed + seeds)),
+    cfg = TrainConfig(env=env, actor=actor, seeds=list(seeds),
                       total_steps=10 ** 9, eval_every=10 ** 9,
                       eval_episodes=eval_episodes, start_steps=warmup, batch_size=batch_size,
                       buffer_size=buffer_size, device=device, progress=False, fused=fused,
@@ -62,15 +67,15 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _measure(trainer, steps: int, warmup: int, ready: Callable[[], None] | None) -> dict[str, Any]:
+def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], None] | None) -> dict[str, Any]:
     cfg, dev, td3 = trainer.cfg, trainer.device, trainer.td3
 
     def one_step(times: dict[str, float] | None) -> None:
         t0 = time.perf_counter()
-        a, _ = trainer.act()
+        a, _ = trainer.collect.act(trainer.policy, trainer.step)
         _sync(dev)
         t1 = time.perf_counter()
-        trainer.env_step(a)
+        trainer.collect.step(a, trainer.step + 1)
         trainer.step += 1
         t2 = time.perf_counter()
         if trainer.step > cfg.start_steps:
@@ -134,7 +139,7 @@ def _child(kwargs: dict[str, Any], barrier: multiprocessing.synchronize.Barrier,
         results.put(("error", f"{type(exc).__name__}: {exc}"))
 
 
-def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = None,
+def benchmark_processes(processes: int, seeds: Sequence[int] = DEFAULT_SEEDS, threads: int | None = None,
                         **kwargs: Any) -> dict[str, Any]:
     """Split ``seeds`` into ``processes`` near-equal blocks and benchmark each block in its own
     process, all at once, their timed steps started together (as ``mdcsan train`` runs of seeds
@@ -143,14 +148,13 @@ def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = N
 
     ``kwargs`` are :func:`benchmark`'s; ``threads`` defaults to the cores divided among the processes.
     """
-    if processes < 1 or processes > seeds:
-        raise UserError(f"--processes must be between 1 and --seeds ({seeds}), got {processes}")
+    if processes < 1 or processes > len(seeds):
+        raise UserError(f"--processes must be between 1 and the number of seeds ({len(seeds)}), got {processes}")
     threads = threads or max(1, (os.cpu_count() or 1) // processes)
     ctx = multiprocessing.get_context("spawn")
     barrier, results = ctx.Barrier(processes), ctx.Queue()
-    children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=len(block), first_seed=block[0],
-                                                      threads=threads), barrier, results))
-                for block in seed_blocks(range(seeds), processes)]
+    children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=block, threads=threads), barrier, results))
+                for block in seed_blocks(list(seeds), processes)]
     for c in children:
         c.start()
     outcomes: list[tuple[str, Any]] = []
@@ -174,8 +178,8 @@ def benchmark_processes(processes: int, seeds: int = 10, threads: int | None = N
     total = sum(r["seeds"] * r["steps"] for r in parts)
     agg = dict(parts[0])
     agg.update({
-        "seeds": seeds, "first_seed": 0, "processes": processes,
-        "seed_steps_per_s": round(total / span, 2), "steps_per_s_per_seed": round(total / span / seeds, 2),
+        "seeds": len(seeds), "first_seed": seeds[0], "processes": processes,
+        "seed_steps_per_s": round(total / span, 2), "steps_per_s_per_seed": round(total / span / len(seeds), 2),
         "time_split_s": {k: round(sum(r["time_split_s"][k] for r in parts), 3) for k in parts[0]["time_split_s"]},
         "update_ms": round(sum(r["update_ms"] for r in parts) / processes, 3),
         "update_gflop": round(sum(r["update_gflop"] for r in parts), 4),
@@ -210,34 +214,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Steady-state training throughput (environment steps with one gradient step each) after a "
         "warm-up, per seed and in aggregate, the time split into acting, environment, update and one evaluation, "
         "peak memory and achieved GFLOP/s of the update.")
-    p.add_argument("--env", default="Hopper-v5")
-    p.add_argument("--actor", default="mdc-san", choices=list(ACTORS))
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds trained together (default 10)")
+    add_flags(p, list(BENCHED), defaults=BENCH_DEFAULTS,
+              helps={"seeds": "seeds trained together",
+                     "fused": "compile the TD3 update and the spiking neurons' timesteps, as training runs of at "
+                     "least 100k steps do",
+                     "eval_episodes": "episodes of the timed evaluation"})
     p.add_argument("--steps", type=int, default=3000, help="measured steps (default 3000)")
     p.add_argument("--warmup", type=int, default=300, help="random steps before the measured ones (default 300)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--precision", default="fp32", choices=PRECISIONS)
-    p.add_argument("--no-fused", dest="fused", action="store_false", help="the plain update and neuron loop, not compiled")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per process (default: torch's choice; with --processes, the cores "
                    "divided among them)")
     p.add_argument("--processes", type=int, default=1,
                    help="split the seeds among this many training processes run at once (as `mdcsan train "
                    "--seeds 0 1 2 3 4` beside `--seeds 5 6 7 8 9`); reports their aggregate (default 1)")
-    p.add_argument("--buffer-size", type=int, default=TrainConfig.buffer_size,
-                   help=f"replay capacity per seed, as in training (default {TrainConfig.buffer_size})")
-    p.add_argument("--eval-episodes", type=int, default=2, help="episodes of the timed evaluation (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    kwargs = dict(env=args.env, actor=args.actor, steps=args.steps, warmup=args.warmup, device=args.device,
-                  fused=args.fused, precision=args.precision, eval_episodes=args.eval_episodes,
-                  buffer_size=args.buffer_size)
+    """``mdcsan bench``: print the figures of :func:`benchmark` (or :func:`benchmark_processes`)."""
+    defaults = TrainConfig()
+    kwargs = {**{k: getattr(defaults, k) for k in BENCHED}, **BENCH_DEFAULTS, **given_settings(args)}
+    kwargs.update(steps=args.steps, warmup=args.warmup)
     if args.processes == 1:
-        result = benchmark(seeds=args.seeds, threads=args.threads, **kwargs)
+        result = benchmark(threads=args.threads, **kwargs)
     else:
-        result = benchmark_processes(args.processes, args.seeds, args.threads, **kwargs)
+        result = benchmark_processes(args.processes, threads=args.threads, **kwargs)
     print(json.dumps(result) if args.json else format_result(result))
     return 0

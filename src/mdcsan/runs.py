@@ -103,10 +103,14 @@ def write_json(path: Path, data: dict) -> None:
 
 
 class CsvLog:
-    """An append-only CSV file with a fixed header and ``\n`` line ends; every write is flushed."""
+    """An append-only CSV file with a fixed header and ``\n`` line ends; every write is flushed.
+    :meth:`create` writes the header of a missing or empty file."""
 
     def __init__(self, path: Path, fields: Sequence[str]) -> None:
         self.path, self.fields = Path(path), tuple(fields)
+
+    def create(self) -> None:
+        """Write the header, unless the file already holds one."""
         if not self.path.exists() or self.path.stat().st_size == 0:
             with open(self.path, "w", newline="") as f:
                 csv.writer(f, lineterminator="\n").writerow(self.fields)
