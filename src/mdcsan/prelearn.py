@@ -13,17 +13,16 @@ clusters plotted in ``OUT/fig5_theta_clusters.png``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .config import TrainConfig, add_flags, given_settings, resolve_config
 from .errors import UserError
 from .experiment import run_state
 from .neurons import LearnableDN
 from .runs import load_policy, policy_seeds
-from .config import TrainConfig, resolve_config
 from .train import NonFiniteError, prepare_run
 
 THETA_FILE = "theta.json"
@@ -31,6 +30,9 @@ FIGURE_FILE = "fig5_theta_clusters.png"
 #: Settings of a new pre-learning that differ from ``mdcsan train``'s defaults: the paper's task
 #: and input coding.
 PRELEARN_DEFAULTS: dict[str, Any] = {"env": "Ant-v5", "coding": "pop"}
+#: The training settings ``mdcsan prelearn`` takes, as flags of ``mdcsan train``.
+PRELEARN_FLAGS = ("env", "seeds", "total_steps", "eval_every", "eval_episodes", "start_steps", "coding", "timesteps",
+                  "batch_size", "buffer_size", "actor_lr", "device", "progress")
 
 
 def learned_thetas(run_dir: Path) -> np.ndarray:
@@ -82,7 +84,11 @@ def cluster_run(run_dir: Path, out: Path, k: int = 1, seed: int = 0) -> dict[str
 
     Returns :func:`~mdcsan.analysis.clustering.cluster_thetas`'s result plus ``thetas`` (the
     clustered points, ``[n, 4]``), ``theta_json`` and ``figure`` (the paths written)."""
-    from .analysis.clustering import cluster_thetas, plot_thetas, write_theta_json  # scikit-learn: slow to import
+    from .analysis.clustering import (  # scikit-learn: slow to import
+        cluster_thetas,
+        plot_thetas,
+        write_theta_json,
+    )
 
     thetas = learned_thetas(run_dir)
     result = cluster_thetas(thetas, k, seed)
@@ -94,7 +100,6 @@ def cluster_run(run_dir: Path, out: Path, k: int = 1, seed: int = 0) -> dict[str
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``prelearn`` subcommand."""
-    d = TrainConfig()
     p = sub.add_parser(
         "prelearn", help="pre-learn the dynamic-neuron parameters theta and cluster them (Fig. 5)",
         description="Train MDC-SAN with one learnable (theta_v, theta_u, theta_r, theta_s) per spiking neuron into "
@@ -107,32 +112,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k", type=int, default=1, metavar="K",
                    help="number of k-means clusters (default 1, as in the paper)")
     p.add_argument("--force", action="store_true", default=False, help="delete OUT/run and train again")
-    p.add_argument("--env", metavar="ID",
-                   help=f"Gymnasium task to pre-learn on (default {PRELEARN_DEFAULTS['env']}, the paper's)")
-    p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds, trained together (default 0)")
-    p.add_argument("--total-steps", metavar="N", type=int, help=f"environment steps per seed (default {d.total_steps})")
-    p.add_argument("--eval-every", metavar="N", type=int,
-                   help=f"steps between evaluations (default {d.eval_every}, or --total-steps if smaller)")
-    p.add_argument("--eval-episodes", metavar="N", type=int,
-                   help=f"episodes per evaluation (default {d.eval_episodes})")
-    p.add_argument("--start-steps", metavar="N", type=int,
-                   help=f"uniform random steps before the policy acts (default {d.start_steps})")
-    p.add_argument("--coding", metavar="CODING", help="input coding: pop, pop-det, pop-uni, pop-poi, poi (default pop)")
-    p.add_argument("--timesteps", metavar="T", type=int, help="spike timesteps T (default 5)")
-    p.add_argument("--batch-size", metavar="N", type=int, help=f"minibatch per seed (default {d.batch_size})")
-    p.add_argument("--buffer-size", metavar="N", type=int, help=f"replay capacity per seed (default {d.buffer_size})")
-    p.add_argument("--actor-lr", metavar="LR", type=float,
-                   help="learning rate of the actor, theta included (default 1e-4)")
-    p.add_argument("--device", metavar="DEVICE", help="cpu or cuda (default cpu)")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    add_flags(p, list(PRELEARN_FLAGS), defaults={**PRELEARN_DEFAULTS, "actor_lr": 1e-4},
+              helps={"env": "Gymnasium task to pre-learn on (the paper's: Ant)",
+                     "eval_every": "steps between evaluations, or --total-steps if smaller",
+                     "coding": "input coding of the spiking actor",
+                     "actor_lr": "learning rate of the actor, theta included"})
     p.set_defaults(func=run)
 
 
 def prelearn_config(given: dict[str, Any], run_dir: Path | None = None) -> TrainConfig:
     """The training settings of a pre-learning: ``actor="mdc-san"``, ``neuron="dn-learnable"``, the
     ``given`` settings, and for the others those of the run in ``run_dir`` when it holds one (a
-    resume may change only :data:`~mdcsan.train.RESUMABLE_CHANGES`), else
-    :data:`PRELEARN_DEFAULTS` and :class:`~mdcsan.train.TrainConfig`'s defaults, with evaluations
+    resume may change only :data:`~mdcsan.config.RESUMABLE_CHANGES`), else
+    :data:`PRELEARN_DEFAULTS` and :class:`~mdcsan.config.TrainConfig`'s defaults, with evaluations
     every ``min(10000, total_steps)`` steps."""
     given = {**given, "actor": "mdc-san", "neuron": "dn-learnable"}
     if run_dir is not None and (Path(run_dir) / "config.json").is_file():
@@ -149,9 +141,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.k < 1:
         raise UserError(f"--k must be at least 1, got {args.k}")
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
     run_dir = args.out / "run"
-    cfg = prelearn_config({k: v for k, v in vars(args).items() if k in names}, None if args.force else run_dir)
+    cfg = prelearn_config(given_settings(args), None if args.force else run_dir)
     status = train_or_resume(cfg, run_dir, args.force)
     if status != 0:
         return status

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import inspect
 import json
 import math
 import re
@@ -31,9 +30,9 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from ..actors import ACTORS, SpikingActor, actor_options
-from ..errors import UserError
+from ..actors import ACTORS, default_options
 from ..config import TrainConfig, with_protocol
+from ..errors import UserError
 from . import energy
 from .stats import (
     final_returns,
@@ -396,16 +395,7 @@ def _configuration_order(label: str) -> tuple[int, str]:
 
 
 def _actor_defaults(actor: str) -> dict[str, Any]:
-    cls = ACTORS.get(actor)
-    if cls is None:
-        return {}
-    allowed = actor_options(actor)
-    defaults: dict[str, Any] = {}
-    for klass in ((SpikingActor, cls) if issubclass(cls, SpikingActor) else (cls,)):
-        for p in inspect.signature(klass.__init__).parameters.values():
-            if p.name in allowed and p.default is not inspect.Parameter.empty:
-                defaults[p.name] = _plain(p.default)
-    return defaults
+    return {k: _plain(v) for k, v in default_options(actor).items()} if actor in ACTORS else {}
 
 
 def _plain(value: Any) -> Any:
