@@ -13,9 +13,17 @@ import time
 import pytest
 
 from mdcsan.cli import build_parser, main
-from mdcsan.errors import UserError
-from mdcsan.experiment import expand_grid, load_grid, plan, run_state, scale, shipped_grids, split_seeds
 from mdcsan.config import TrainConfig
+from mdcsan.errors import UserError
+from mdcsan.experiment import (
+    expand_grid,
+    load_grid,
+    plan,
+    run_state,
+    scale,
+    shipped_grids,
+    split_seeds,
+)
 
 TASKS = ["Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
 TINY_TRAIN = """

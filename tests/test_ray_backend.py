@@ -16,7 +16,12 @@ import pytest
 from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.experiment import LocalBackend, expand_grid, load_grid, plan, run_grid
-from mdcsan.ray_backend import TRAIN_CHILD, marker_problem, require_ray, run_grid_ray
+from mdcsan.experiment.ray_runner import (
+    TRAIN_CHILD,
+    marker_problem,
+    require_ray,
+    run_grid_ray,
+)
 
 GRID = """
 tasks = ["Pendulum-v1"]
@@ -189,3 +194,21 @@ def test_a_configuration_no_node_can_run_fails_without_waiting(ray_instance, tmp
         [("failed", "no node of the Ray cluster has a GPU and 1 CPU: use device cpu, or a cluster with GPUs")]
     with pytest.raises(UserError, match="at least 1"):
         run_grid_ray(jobs, cpus_per_task=0)
+
+
+def test_a_task_that_fails_without_being_killed_fails_saying_why(ray_instance, tmp_path):
+    """A training process that exits with an error (an unknown task id) and a task that raises (its
+    lock file cannot be opened) each fail, not retried, the reason's last line in the outcome."""
+    (tmp_path / "grid.toml").write_text(GRID.replace('"Pendulum-v1"', '"NoSuchTask-v0"'))
+    runs = tmp_path / "runs"
+    jobs = plan(expand_grid(load_grid(tmp_path / "grid.toml"))[:2], runs)
+    jobs[1].lock_path.mkdir(parents=True)  # a folder: opening it raises IsADirectoryError in the task
+    lines: list[str] = []
+    result = run_grid_ray(jobs, echo=lines.append)
+    (_, exited), (_, raised) = result.outcomes
+    assert exited.status == "failed" and exited.detail.startswith("exit status 2: mdcsan train: error:")
+    assert "NoSuchTask-v0" in exited.detail and "\n" not in exited.detail
+    assert (raised.status, raised.detail) == \
+        ("failed", f"the task raised IsADirectoryError: [Errno 21] Is a directory: '{jobs[1].lock_path}'")
+    assert result.exit_status == 1 and lines[-1].endswith("(pending 0, running 0, done 0, failed 2)")
+    assert not any("again (attempt 2)" in line for line in lines), "no retry"

@@ -20,7 +20,7 @@ COMMAND_MODULES = (
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
     "mdcsan.analysis.energy",
-    "mdcsan.experiment",
+    "mdcsan.experiment.cli",
     "mdcsan.prelearn",
     "mdcsan.bench",
 )

@@ -2,7 +2,7 @@
 
 Each configuration is one Ray task asking for ``cpus_per_task`` CPUs (default 1), and one GPU when
 its device is cuda; the tasks run concurrently, as many as the cluster has room for. A task runs
-the command :class:`~mdcsan.experiment.LocalBackend` runs, ``mdcsan train`` in a subprocess
+the command :class:`~mdcsan.experiment.local.LocalBackend` runs, ``mdcsan train`` in a subprocess
 holding the configuration's lock in ``RUNS_DIR/.locks``, into the same run folder, so a grid may
 be run by either backend, in turn, and ``mdcsan report`` cannot tell which ran it. Training
 output is passed on through Ray's log forwarding, progress bars off; instead a status line, each
@@ -15,10 +15,12 @@ so, without training. Tasks run in the driver's working directory when their nod
 relative paths in the settings (``dn_theta``) mean what they mean locally.
 
 Retries: the task itself decides, from its run folder as it finds it when it starts
-(:func:`~mdcsan.experiment.run_state`), whether to start, resume or skip. A task whose Ray worker
-dies (node lost, worker killed) is retried by Ray; one whose training process is killed by a
-signal the grid did not send (the OOM killer, a preemption) raises :class:`Preempted`, which Ray
+(:func:`~mdcsan.experiment.state.run_state`), whether to start, resume or skip. A task whose Ray
+worker dies (node lost, worker killed) is retried by Ray; one whose training process is killed by
+a signal the grid did not send (the OOM killer, a preemption) raises :class:`Preempted`, which Ray
 retries too. Either way the retry resumes from the last checkpoint, up to ``max_retries`` times.
+A task that fails otherwise (its training process exits with an error, or the task raises) is not
+retried: its configuration fails, the reason's last line in its outcome.
 The training process dies with its worker (Linux: ``PR_SET_PDEATHSIG``), so a retry never races
 an orphan for the run folder. A running task that has not been heard from in :data:`LOST_S`
 seconds is shown as pending again: its worker is gone, and Ray retries it when there is room.
@@ -43,13 +45,15 @@ import time
 import types
 import uuid
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import torch
 
-from .errors import UserError
-from .experiment import GridResult, Job, Outcome, _claim, _relay, exit_reason, settle, trained
+from ..errors import UserError
+from .jobs import GridResult, Job, Outcome, settle, trained
+from .process import claim_lock, exit_reason, last_line, relay
 
 #: How to get Ray.
 INSTALL = "pip install 'mdcsan[ray]'"
@@ -175,9 +179,8 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
         return Outcome("failed", problem)
     if concurrent.futures.wait([stop], timeout=POLL_S).done:  # a stop made before: known in milliseconds
         return Outcome("not run", "the grid was stopped before it")
-    path = job.runs_dir / ".locks" / f"{job.name}.lock"
     deadline = time.monotonic() + LOCK_WAIT_S
-    while (lock := _claim(path)) is None and time.monotonic() < deadline:
+    while (lock := claim_lock(job.lock_path)) is None and time.monotonic() < deadline:
         time.sleep(POLL_S)
     if lock is None:
         return Outcome("failed", f"busy: another process is training {job.run_dir}")
@@ -193,8 +196,8 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
                                 cwd=cwd if os.path.isdir(cwd) else None)
         assert proc.stderr is not None
         tail: list[str] = []
-        relay = threading.Thread(target=lambda: tail.append(_relay(proc.stderr, sys.stderr)), daemon=True)
-        relay.start()
+        relaying = threading.Thread(target=lambda: tail.append(relay(proc.stderr, sys.stderr)), daemon=True)
+        relaying.start()
         sent = None
         while True:
             try:
@@ -205,7 +208,7 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
                 if sent is None and stop.done():
                     sent = stop.result()
                     proc.send_signal(sent)
-        relay.join()
+        relaying.join()
     finally:
         if lock >= 0:
             os.close(lock)
@@ -247,6 +250,20 @@ def run_grid_ray(jobs: Sequence[Job], address: str | None = None, cpus_per_task:
             ray.shutdown()
 
 
+@dataclass(frozen=True)
+class RayRunner:
+    """The :class:`~mdcsan.experiment.jobs.Runner` of ``--backend ray``: :func:`run_grid_ray` on
+    the cluster at ``address``, each task asking for ``cpus_per_task`` CPUs."""
+
+    address: str | None = None
+    cpus_per_task: int = 1
+    max_retries: int = MAX_RETRIES
+
+    def run_jobs(self, jobs: Sequence[Job], echo: Callable[[str], None] = print) -> GridResult:
+        """Run the jobs as concurrent Ray tasks (see :func:`run_grid_ray`)."""
+        return run_grid_ray(jobs, self.address, self.cpus_per_task, self.max_retries, echo)
+
+
 class _Progress:
     """What the driver knows of each job: its state (one of :data:`PROGRESS`), how many times it
     started training, its outcome once it has one; every change is told through ``echo``."""
@@ -259,9 +276,11 @@ class _Progress:
         self.lost: set[int] = set()
 
     def counts(self) -> str:
+        """How many jobs are in each state, e.g. ``pending 1, running 2, done 0, failed 0``."""
         return ", ".join(f"{s} {self.states.count(s)}" for s in PROGRESS)
 
     def tell(self, i: int, state: str, what: str) -> None:
+        """Job ``i`` is now in ``state``: say so, ``what`` happened, and the counts."""
         self.states[i] = state
         self.echo(f"[{i + 1}/{len(self.jobs)}] {self.jobs[i].name}: {what}  ({self.counts()})")
 
@@ -290,6 +309,7 @@ class _Progress:
                 self.tell(i, "running", "running: heard from again")
 
     def finish(self, i: int, outcome: Outcome) -> None:
+        """Job ``i`` ended with ``outcome``."""
         self.outcomes[i] = outcome
         state = "done" if outcome.status in ("ran", "skipped") else "failed"
         self.tell(i, state, f"{outcome.status}, {outcome.detail}")
@@ -383,7 +403,7 @@ def _outcome(ray: types.ModuleType, ref: Any, attempts: int) -> Outcome:
     except ray.exceptions.RayTaskError as err:
         if isinstance(err.cause, Preempted):
             return Outcome("interrupted", f"{err.cause}, {attempts} times; its checkpoint is kept: run the grid again")
-        return Outcome("failed", f"the task raised {_last_line(str(err))}")
+        return Outcome("failed", f"the task raised {last_line(str(err))}")
     except ray.exceptions.RayError as err:
         return Outcome("interrupted", f"the Ray worker was lost, {attempts} times ({err.__class__.__name__}); its "
                        "checkpoint is kept: run the grid again")

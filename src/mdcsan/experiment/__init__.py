@@ -1,0 +1,72 @@
+"""``mdcsan experiment``: run a grid of configurations, each one multi-seed training run.
+
+A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
+
+    description = "what the grid reproduces"   # optional
+    tasks = ["Hopper-v5", "Ant-v5"]             # Gymnasium task ids
+    actors = ["dan", "mdc-san"]                 # `mdcsan train --actor` names
+    codings = ["pop", "poi"]                    # optional, spiking actors only (default: the actor's)
+    neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's)
+
+    [train]                                     # optional: any other `mdcsan train` setting
+    seeds = [0, 1, 2]                           # (flag name with '_' for '-'), shared by all
+    total_steps = 1_000_000
+
+The configurations are the product tasks x actors x codings x neurons, in that order; codings,
+neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) do not apply to,
+nor multiply, the non-spiking actors (``dan``, ``pop-dan``). Each configuration is one ``mdcsan
+train`` process training all seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being
+``TASK_ACTOR`` or ``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``). Grids that
+share a configuration with the same settings share its run folder.
+
+Running a grid again does only what is missing: a run whose checkpoint has reached its total steps
+is skipped, an unfinished one is resumed from its checkpoint (``total_steps`` may have grown), a
+missing one is started. A folder holding a run with other settings is reported, never overwritten.
+
+What to run is kept apart from how, one module each, every one importing only those listed before
+it:
+
+- :mod:`~mdcsan.experiment.grid`: :func:`load_grid`, :func:`expand_grid`, :func:`scale` and
+  :func:`split_seeds` give :class:`Configuration` s; :func:`train_flags` their ``mdcsan train``
+  flags.
+- :mod:`~mdcsan.experiment.state`: :func:`run_state` says what a run folder needs
+  (:class:`RunState`).
+- :mod:`~mdcsan.experiment.process`: the lock a configuration trains under
+  (:func:`claim_lock`), relaying a training process's output (:func:`relay`), why it failed
+  (:func:`exit_reason`).
+- :mod:`~mdcsan.experiment.jobs`: :func:`plan` binds configurations to run folders as
+  :class:`Job` s; an :class:`Outcome` per job makes a :class:`GridResult`; a :class:`Runner`
+  runs a list of jobs to one.
+- :mod:`~mdcsan.experiment.local`: :class:`LocalRunner`, the jobs one after another on this
+  machine: :func:`run_grid` drives a :class:`Backend` (:class:`LocalBackend`: a ``mdcsan train``
+  subprocess) over the jobs, so that one failing configuration does not stop the others.
+- :mod:`~mdcsan.experiment.ray_runner`: :class:`RayRunner`, the jobs as concurrent tasks of a Ray
+  cluster (:func:`run_grid_ray`).
+- :mod:`~mdcsan.experiment.cli`: the ``mdcsan experiment`` command.
+"""
+
+from .grid import (
+    AXIS_SETTINGS,
+    GRID_KEYS,
+    Configuration,
+    expand_grid,
+    load_grid,
+    run_name,
+    scale,
+    seed_blocks,
+    shipped_grids,
+    split_seeds,
+    train_flags,
+)
+from .jobs import GridResult, Job, Outcome, Runner, Status, plan, settle, trained
+from .local import Backend, LocalBackend, LocalRunner, run_grid
+from .process import claim_lock, exit_reason, last_line, relay
+from .ray_runner import RayRunner, run_grid_ray
+from .state import RUNNABLE, Action, RunState, run_state
+
+__all__ = [
+    "AXIS_SETTINGS", "GRID_KEYS", "RUNNABLE", "Action", "Backend", "Configuration", "GridResult", "Job",
+    "LocalBackend", "LocalRunner", "Outcome", "RayRunner", "RunState", "Runner", "Status", "claim_lock",
+    "exit_reason", "expand_grid", "last_line", "load_grid", "plan", "relay", "run_grid", "run_grid_ray", "run_name",
+    "run_state", "scale", "seed_blocks", "settle", "shipped_grids", "split_seeds", "train_flags", "trained",
+]

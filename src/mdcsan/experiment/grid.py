@@ -1,0 +1,244 @@
+"""Grids: reading a grid file, checking it and expanding it into :class:`Configuration` s, scaling
+them, splitting their seeds into blocks, and the ``mdcsan train`` flags of a configuration.
+
+A grid's format and how its configurations are named are described in :mod:`mdcsan.experiment`.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..actors import ACTORS, SpikingActor, default_options
+from ..coding import CODINGS
+from ..config import FIELDS, SPIKING_SETTINGS, TrainConfig, flag_name, with_protocol
+from ..errors import UserError
+from ..neurons import NEURON_KINDS
+
+#: Top-level keys of a grid file.
+GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "train")
+#: Training settings that the grid's axes set; they cannot appear in ``[train]``.
+AXIS_SETTINGS = ("env", "actor", "coding", "neuron")
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """One training process of a grid: its run folder's name and every ``mdcsan train`` setting."""
+
+    name: str
+    train: TrainConfig
+
+
+def shipped_grids() -> list[str]:
+    """Names of the grids shipped with mdcsan."""
+    folder = resources.files("mdcsan.grids")
+    return sorted(p.name[:-len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_grid(spec: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a grid from a TOML file, or by the name of a shipped grid (:func:`shipped_grids`). The
+    result has a ``name``: the file's stem unless the file sets one."""
+    path = Path(spec)
+    if path.is_file():
+        text, name, where = path.read_text(), path.stem, str(path)
+    elif str(spec) in shipped_grids():
+        text = (resources.files("mdcsan.grids") / f"{spec}.toml").read_text()
+        name, where = str(spec), f"shipped grid {spec}"
+    else:
+        raise UserError(f"{spec} is neither a grid file nor a shipped grid; give a TOML file or one of: "
+                        f"{', '.join(shipped_grids())}")
+    try:
+        grid = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise UserError(f"{where} is not valid TOML: {err}") from None
+    grid.setdefault("name", name)
+    return grid
+
+
+def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
+    """The grid's configurations (see :mod:`mdcsan.experiment`), checked as ``mdcsan train``
+    checks its flags; any mistake raises :class:`UserError` naming the grid and the key. The
+    spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) are dropped for the other
+    actors."""
+    label = f"grid {grid.get('name', '')}".rstrip()
+    unknown = sorted(set(grid) - set(GRID_KEYS))
+    if unknown:
+        raise UserError(f"{label}: unknown keys {unknown}; a grid has: {', '.join(GRID_KEYS)}")
+    tasks = _names(grid, "tasks", label, required=True)
+    actors = _names(grid, "actors", label, required=True, allowed=ACTORS)
+    codings = _names(grid, "codings", label, allowed=CODINGS)
+    neurons = _names(grid, "neurons", label, allowed=NEURON_KINDS)
+    train = _train_settings(grid.get("train", {}), label)
+    configurations = []
+    for task in tasks:
+        for actor in actors:
+            if issubclass(ACTORS[actor], SpikingActor):
+                settings = train
+                defaults = default_options(actor)
+                pairs = [(c, n) for c in codings or [defaults["coding"]] for n in neurons or [defaults["neuron"]]]
+            else:
+                settings = {k: v for k, v in train.items() if k not in SPIKING_SETTINGS}
+                pairs = [(None, None)]
+            for coding, neuron in pairs:
+                cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
+                                                   **copy.deepcopy(settings)}))
+                configurations.append(Configuration(run_name(cfg), cfg))
+    names = [c.name for c in configurations]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UserError(f"{label}: several configurations would share the run folders {twice}; "
+                        "list each task, actor, coding and neuron once")
+    for c in configurations:
+        _validate(c, label)
+    return configurations
+
+
+def run_name(cfg: TrainConfig) -> str:
+    """The run folder name of a configuration: ``TASK_ACTOR``, plus ``_CODING_NEURON`` for a
+    spiking actor, each part reduced to letters, digits, '.' and '-'."""
+    parts = [cfg.env, cfg.actor]
+    if issubclass(ACTORS[cfg.actor], SpikingActor):
+        defaults = default_options(cfg.actor)
+        parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
+    return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
+
+
+def scale(configurations: Sequence[Configuration], total_steps: int | None = None,
+          seeds: Sequence[int] | None = None) -> list[Configuration]:
+    """The configurations with ``total_steps`` and ``seeds`` replaced where given; the evaluation
+    interval shrinks to ``min(eval_every, total_steps)``. Run folder names do not change."""
+    if total_steps is not None and total_steps <= 0:
+        raise UserError(f"--total-steps must be a positive number, got {total_steps}")
+    out = []
+    for c in configurations:
+        changes: dict[str, Any] = {}
+        if total_steps is not None:
+            changes.update(total_steps=total_steps, eval_every=min(c.train.eval_every, total_steps))
+        if seeds is not None:
+            changes["seeds"] = list(seeds)
+        scaled = Configuration(c.name, dataclasses.replace(c.train, **changes))
+        _validate(scaled, "scaled grid")
+        out.append(scaled)
+    return out
+
+
+def seed_blocks(seeds: Sequence[int], blocks: int) -> list[list[int]]:
+    """``seeds`` in order as ``blocks`` consecutive blocks whose sizes differ by at most one."""
+    sizes = [len(seeds) // blocks + (i < len(seeds) % blocks) for i in range(blocks)]
+    return [list(seeds[sum(sizes[:i]):sum(sizes[:i + 1])]) for i in range(blocks)]
+
+
+def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
+    """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
+    ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
+    block; ``NAME_seedA`` for one seed) and so its own training process; ``None`` keeps every
+    configuration whole. Smaller processes train faster per seed on a CPU (their tensors stay in
+    cache), and ``mdcsan report`` pools the blocks' seeds again."""
+    if per_run is None:
+        return list(configurations)
+    if per_run < 1:
+        raise UserError(f"--seeds-per-run must be at least 1, got {per_run}")
+    out = []
+    for c in configurations:
+        seeds = c.train.seeds
+        blocks = -(-len(seeds) // per_run)
+        if blocks == 1:
+            out.append(c)
+            continue
+        for block in seed_blocks(seeds, blocks):
+            suffix = f"_seeds{block[0]}-{block[-1]}" if len(block) > 1 else f"_seed{block[0]}"
+            out.append(Configuration(c.name + suffix, dataclasses.replace(c.train, seeds=block)))
+    return out
+
+
+def train_flags(cfg: TrainConfig) -> list[str]:
+    """``mdcsan train`` flags giving ``cfg``: the task, actor, seeds, total steps and device always
+    (a resume must restate the last two), every other setting where it differs from the default."""
+    default = TrainConfig()
+    always = ("env", "actor", "seeds", "total_steps", "device")
+    flags: list[str] = []
+    for name in FIELDS:
+        value = getattr(cfg, name)
+        if value is None or (name not in always and value == getattr(default, name)):
+            continue
+        flag = flag_name(name)
+        if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
+            flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
+        elif isinstance(value, list):
+            flags += [flag, *map(str, value)]
+        else:
+            flags += [flag, str(value)]
+    return flags
+
+
+def _names(grid: dict[str, Any], key: str, label: str, required: bool = False,
+           allowed: Collection[str] | None = None) -> list[str]:
+    """The list of names under ``key``, checked: present when ``required``, distinct, and among
+    ``allowed`` when given."""
+    if key not in grid:
+        if required:
+            raise UserError(f"{label}: '{key}' is missing; list at least one")
+        return []
+    values = grid[key]
+    if not isinstance(values, list) or not values or not all(isinstance(v, str) for v in values):
+        raise UserError(f"{label}: '{key}' must be a non-empty list of names, got {values!r}")
+    if len(set(values)) != len(values):
+        raise UserError(f"{label}: '{key}' lists a name twice: {values}")
+    if allowed is not None:
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            raise UserError(f"{label}: unknown {key} {bad}; choose among: {', '.join(allowed)}")
+    return values
+
+
+def _train_settings(table: Any, label: str) -> dict[str, Any]:
+    """The grid's ``[train]`` table as :class:`TrainConfig` keyword arguments, each key and type
+    checked (an int is taken for a float setting)."""
+    if not isinstance(table, dict):
+        raise UserError(f"{label}: 'train' must be a table of `mdcsan train` settings")
+    hints = typing.get_type_hints(TrainConfig)
+    settings = {}
+    for key, value in table.items():
+        if key in AXIS_SETTINGS:
+            raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings and neurons, not in [train]")
+        if key not in hints:
+            raise UserError(f"{label}: [train] has an unknown setting '{key}'; the settings are the flags of "
+                            "`mdcsan train` with '_' for '-' (see mdcsan train --help)")
+        hint = hints[key]
+        if not _matches(value, hint):
+            name = hint.__name__ if isinstance(hint, type) else str(hint)
+            raise UserError(f"{label}: [train] {key} = {value!r} is not of type {name}")
+        settings[key] = float(value) if hint in (float, float | None) else value
+    return settings
+
+
+def _matches(value: Any, hint: Any) -> bool:
+    """Whether a TOML value has the type ``hint`` of a setting (no bool for a number)."""
+    origin = typing.get_origin(hint)
+    if origin in (types.UnionType, typing.Union):
+        return any(_matches(value, h) for h in typing.get_args(hint))
+    if origin is list:
+        return isinstance(value, list) and all(_matches(v, typing.get_args(hint)[0]) for v in value)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _validate(c: Configuration, label: str) -> None:
+    """Check a configuration's settings as ``mdcsan train`` does, the error naming ``label`` and it."""
+    try:
+        c.train.validate()
+    except UserError as err:
+        raise UserError(f"{label}, configuration {c.name}: {err}") from None
