@@ -47,7 +47,7 @@ def test_member_k_equals_one_seed_actor(name, options):
     out = many(obs)
     for k, seed in enumerate((4, 7, 9)):
         one = make_actor(name, OBS, ACT, seeds=(seed,), **options)
-        for (n1, p1), (n2, p2) in zip(one.named_parameters(), many.named_parameters()):
+        for (n1, p1), (n2, p2) in zip(one.named_parameters(), many.named_parameters(), strict=True):
             assert n1 == n2
             assert torch.equal(p1[0], p2[k]), n1
         assert torch.equal(one(obs[k:k + 1])[0], out[k])
@@ -127,7 +127,7 @@ def test_options_are_used():
     actor = make_actor("lif-san", OBS, ACT, timesteps=3, pop_size=4, out_pop_size=6, hidden_sizes=(32,),
                        coding="pop-det", det_threshold=0.999)
     assert actor.encoder.mu.shape == (1, OBS, 4)
-    assert [l.weight.shape[1:] for l in actor.layers] == [(OBS * 4, 32), (32, ACT * 6)]
+    assert [layer.weight.shape[1:] for layer in actor.layers] == [(OBS * 4, 32), (32, ACT * 6)]
     assert actor.timesteps == 3 and actor.options["neuron"] == "lif"
     rebuilt = make_actor(actor.name, OBS, ACT, **actor.options)
     assert n_params(rebuilt) == n_params(actor)

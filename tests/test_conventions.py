@@ -12,9 +12,9 @@ import torch
 
 import mdcsan
 from mdcsan.cli import main
+from mdcsan.config import TrainConfig
 from mdcsan.envs import make_env
 from mdcsan.replay import RunningNorm
-from mdcsan.config import TrainConfig
 
 SHORT = ["--env", "Hopper-v5", "--seeds", "0", "1", "--eval-every", "60", "--eval-episodes", "1",
          "--start-steps", "40", "--batch-size", "16", "--buffer-size", "500", "--log-every", "20", "--no-progress"]
@@ -76,7 +76,9 @@ def test_block_updates_are_made_and_resume_exactly(tmp_path):
     state = torch.load(whole / "checkpoint.pt", weights_only=True)
     cfg = TrainConfig(start_steps=40, update_start=25, update_every=7)
     assert state["td3"]["updates"] == sum(cfg.updates_at(s) for s in range(1, 121)) == 14 * 7
-    strip = lambda rs, col: [{k: v for k, v in r.items() if k != col} for r in rs]
+    def strip(rs, col):
+        return [{k: v for k, v in r.items() if k != col} for r in rs]
+
     assert strip(rows(whole / "evaluations.csv"), "wall_s") == strip(rows(parts / "evaluations.csv"), "wall_s")
     assert strip(rows(whole / "progress.csv"), "steps_per_s") == strip(rows(parts / "progress.csv"), "steps_per_s")
     other = torch.load(parts / "checkpoint.pt", weights_only=True)
@@ -179,7 +181,9 @@ def test_norm_every_counts_the_pre_step_observations_in_blocks(tmp_path):
         torch.testing.assert_close(state["norm"]["mean"][k], acted.mean(0))
         torch.testing.assert_close(state["norm"]["m2"][k], ((acted - acted.mean(0)) ** 2).sum(0))
     assert main(["train", "--resume", str(parts), "--total-steps", "120", "--no-progress"]) == 0
-    strip = lambda rs, col: [{k: v for k, v in r.items() if k != col} for r in rs]
+    def strip(rs, col):
+        return [{k: v for k, v in r.items() if k != col} for r in rs]
+
     assert strip(rows(whole / "progress.csv"), "steps_per_s") == strip(rows(parts / "progress.csv"), "steps_per_s")
     a, b = (torch.load(d / "checkpoint.pt", weights_only=True) for d in (whole, parts))
     assert all(torch.equal(a["norm"][k], b["norm"][k]) for k in ("count", "mean", "m2"))

@@ -22,10 +22,10 @@ import mdcsan
 from mdcsan.actors import make_actor
 from mdcsan.bench import benchmark
 from mdcsan.cli import main
+from mdcsan.config import resolve_config
 from mdcsan.critics import TwinCritic
 from mdcsan.replay import RunningNorm
 from mdcsan.td3 import TD3, TD3Config
-from mdcsan.config import resolve_config
 from mdcsan.train import prepare_run
 
 pytestmark = [pytest.mark.cuda,
@@ -70,15 +70,15 @@ def three_updates(td3: TD3, device: str, dtype: torch.dtype = torch.float64) -> 
 def assert_same_training(a: tuple[list, TD3], b: tuple[list, TD3], rtol: float, atol: float) -> None:
     """Metrics, parameters, targets and Adam's second moments of two runs agree (on the CPU)."""
     (m_a, td3_a), (m_b, td3_b) = a, b
-    for x, y in zip(m_a, m_b):
+    for x, y in zip(m_a, m_b, strict=True):
         assert x.keys() == y.keys() == {"critic_loss", "q_mean", "actor_loss"}
         for k in x:
             torch.testing.assert_close(y[k].cpu(), x[k].cpu(), rtol=rtol, atol=atol)
     for net in NETS:
-        for p, q in zip(getattr(td3_a, net).parameters(), getattr(td3_b, net).parameters()):
+        for p, q in zip(getattr(td3_a, net).parameters(), getattr(td3_b, net).parameters(), strict=True):
             torch.testing.assert_close(q.cpu(), p.cpu(), rtol=rtol, atol=atol)
     for opt in ("actor_opt", "critic_opt"):
-        for sa, sb in zip(getattr(td3_a, opt).state.values(), getattr(td3_b, opt).state.values()):
+        for sa, sb in zip(getattr(td3_a, opt).state.values(), getattr(td3_b, opt).state.values(), strict=True):
             torch.testing.assert_close(sb["exp_avg_sq"].cpu(), sa["exp_avg_sq"].cpu(), rtol=rtol, atol=atol * 1e-2)
 
 
@@ -90,7 +90,7 @@ def test_compiled_update_equals_plain_on_cuda(name, neuron):
     compiled = build(name, neuron, "cuda").compile()
     runs = [(three_updates(td3, "cuda"), td3) for td3 in (plain, compiled)]
     start = build(name, neuron, "cuda")
-    assert any(not torch.equal(p, q) for p, q in zip(plain.actor.parameters(), start.actor.parameters()))
+    assert any(not torch.equal(p, q) for p, q in zip(plain.actor.parameters(), start.actor.parameters(), strict=True))
     assert all(p.is_cuda for p in compiled.actor.parameters())
     assert_same_training(*runs, rtol=1e-9, atol=1e-11)
 

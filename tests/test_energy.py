@@ -84,7 +84,7 @@ def test_counts_match_real_spikes():
         spikes_per_layer = [0.0] * len(actor.layers)
         for t in range(actor.timesteps):
             x = o[:, t]
-            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons)):
+            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
                 syn = layer(x)
                 if states[i] is None:
                     states[i] = neuron.initial_state(syn)

@@ -246,7 +246,8 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
         [("_seeds0-3", [0, 1, 2, 3]), ("_seeds4-6", [4, 5, 6]), ("_seeds7-9", [7, 8, 9])]
     assert all(dataclasses.replace(c.train, seeds=full[0].train.seeds) == full[0].train for c in first)
     assert [c.name for c in split_seeds(full, 10)] == [c.name for c in full]
-    assert [c.name for c in split_seeds(scale(full[:1], seeds=[3, 7]), 1)] == [f"{full[0].name}_seed{s}" for s in (3, 7)]
+    names = [c.name for c in split_seeds(scale(full[:1], seeds=[3, 7]), 1)]
+    assert names == [f"{full[0].name}_seed{s}" for s in (3, 7)]
     with pytest.raises(UserError, match="at least 1"):
         split_seeds(full, 0)
 

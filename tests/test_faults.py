@@ -24,8 +24,8 @@ import torch
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 from mdcsan.cli import main
-from mdcsan.runs import EVAL_FIELDS, CsvLog
 from mdcsan.config import read_config
+from mdcsan.runs import EVAL_FIELDS, CsvLog
 from mdcsan.train import prepare_run, read_checkpoint
 
 TESTS = Path(__file__).resolve().parent
@@ -187,7 +187,7 @@ def test_mistakes_from_the_shell(runs, tmp_path):
     cases = [case for i, case in enumerate(bad_inputs(runs, tmp_path)) if i in SHELL_CASES]
     procs = [subprocess.Popen(train_cmd(*args), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for args, _ in cases]
-    for (args, expected), proc in zip(cases, procs):
+    for (args, expected), proc in zip(cases, procs, strict=True):
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 2, (args, err)
         line = one_line_error(err)
@@ -288,7 +288,8 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path):
     mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(small)], check=False,
                              capture_output=True, text=True)
     if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here, which this test needs (root and mount): {mounted.stderr.strip()}")
+        pytest.skip(f"cannot mount a small tmpfs here, which this test needs (root and mount): "
+                    f"{mounted.stderr.strip()}")
     try:
         run_dir = small / "run"
         train(run_dir, "--total-steps", "100")

@@ -14,19 +14,19 @@ import pytest
 import torch
 
 import mdcsan
-from mdcsan.actors import CONNECTIONS, ACTORS, IntraLayer, actor_options, make_actor, select_member
+from mdcsan.actors import ACTORS, CONNECTIONS, IntraLayer, actor_options, make_actor, select_member
 from mdcsan.analysis import energy
 from mdcsan.analysis.energy import E_AC_PJ, E_MAC_PJ, actor_ops, energy_table
 from mdcsan.analysis.report import configuration_label
 from mdcsan.cli import main
 from mdcsan.coding import READOUTS, integrator_voltages, voltage_readout
+from mdcsan.config import TrainConfig
 from mdcsan.critics import TwinCritic
 from mdcsan.ensemble import seed_generators
 from mdcsan.errors import UserError
 from mdcsan.neurons import DN, LIF, LearnableDN, recurrent_input, run_layer, run_layer_fast
 from mdcsan.replay import RunningNorm
 from mdcsan.td3 import TD3, TD3Config
-from mdcsan.config import TrainConfig
 
 OBS, ACT = 5, 2
 SMALL = {"hidden_sizes": (16, 12), "pop_size": 3, "out_pop_size": 4}
@@ -227,7 +227,7 @@ def test_member_k_equals_one_seed_actor(options):
     out = many(obs)
     for k, seed in enumerate((4, 7, 9)):
         one = make_actor("ilc-san", OBS, ACT, seeds=(seed,), **SMALL, **options)
-        for (n1, p1), (n2, p2) in zip(one.named_parameters(), many.named_parameters()):
+        for (n1, p1), (n2, p2) in zip(one.named_parameters(), many.named_parameters(), strict=True):
             assert n1 == n2 and torch.equal(p1[0], p2[k]), n1
         assert torch.equal(one(obs[k:k + 1])[0], out[k])
         assert torch.equal(select_member(many, k)(obs[k:k + 1])[0], out[k])
@@ -253,7 +253,7 @@ def test_recurrent_chain_hand_derived_backward_equals_autograd(kind, constant):
     (s1, g1), (s2, g2) = outs
     assert 0 < s1.mean() < 1 and torch.equal(s1, s2)
     assert not torch.equal(s1, run_layer(make[kind]().double(), syn, 5, constant).detach())  # feedback acts
-    for a, b in zip(g1, g2):
+    for a, b in zip(g1, g2, strict=True):
         assert a.abs().sum() > 0
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)
 
@@ -275,7 +275,7 @@ def test_fast_forward_and_gradients_equal_the_plain_loop(connections, neuron, re
         outs.append((a.detach(), torch.autograd.grad(a.sin().sum(), params)))
     (a1, g1), (a2, g2) = outs
     torch.testing.assert_close(a1, a2, rtol=1e-10, atol=1e-12)
-    for x, y in zip(g1, g2):
+    for x, y in zip(g1, g2, strict=True):
         torch.testing.assert_close(x, y, rtol=1e-10, atol=1e-12)
 
 
@@ -315,7 +315,7 @@ def test_compiled_update_equals_plain():
     start = make_actor("ilc-san", OBS, ACT, seeds=seeds, **options).double()
     assert not torch.equal(plain.actor.intra.weight, start.intra.weight)
     for net in ("actor", "actor_target", "critic"):
-        for p, q in zip(getattr(plain, net).parameters(), getattr(comp, net).parameters()):
+        for p, q in zip(getattr(plain, net).parameters(), getattr(comp, net).parameters(), strict=True):
             torch.testing.assert_close(q, p, rtol=1e-10, atol=1e-12)
 
 
@@ -368,7 +368,7 @@ def test_energy_counts_match_real_spikes():
         states, counts, o_out = [None] * 3, [0.0] * 3, None
         for t in range(actor.timesteps):
             x = o[:, t]
-            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons)):
+            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
                 syn = layer(x)
                 if i == 2:
                     syn = syn + actor.intra.current(torch.zeros_like(syn) if o_out is None else o_out)

@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from mdcsan.neurons import (LEARNABLE_THETA_INIT, THETA_STAR, DNState, LearnableDN, dn_step, simulate,
-                            spike)
 from mdcsan.ensemble import seed_generators
+from mdcsan.neurons import LEARNABLE_THETA_INIT, THETA_STAR, DNState, LearnableDN, dn_step, simulate, spike
 
 
 def test_lif_hand_computed():
@@ -145,6 +144,6 @@ def test_hand_derived_backward_equals_autograd(kind, constant):
     (s1, g1), (s2, g2) = outs
     assert 0 < s1.mean() < 1 and torch.equal(s1, s2)
     assert len(g1) == (2 if kind == "dn-learnable" else 1)
-    for a, b in zip(g1, g2):
+    for a, b in zip(g1, g2, strict=True):
         assert a.abs().sum() > 0
         torch.testing.assert_close(b, a, rtol=1e-10, atol=1e-12)

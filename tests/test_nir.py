@@ -27,8 +27,20 @@ from mdcsan.cli import main
 from mdcsan.coding import CODINGS, integrator_voltages
 from mdcsan.errors import UserError
 from mdcsan.neurons import LIF, simulate
-from mdcsan.nir_export import (DEFAULT_DT, NIR_FORMAT, NIRHost, check_exportable, cubalif_decays, export_nir,
-                               integrator_decay, integrator_node, lif_to_cubalif, read_nir, reference_spikes, to_nir)
+from mdcsan.nir_export import (
+    DEFAULT_DT,
+    NIR_FORMAT,
+    NIRHost,
+    check_exportable,
+    cubalif_decays,
+    export_nir,
+    integrator_decay,
+    integrator_node,
+    lif_to_cubalif,
+    read_nir,
+    reference_spikes,
+    to_nir,
+)
 from mdcsan.popsan import import_popsan
 from mdcsan.runs import Policy, policy_path, save_policy
 
@@ -178,7 +190,7 @@ def test_file_reads_back_as_the_same_graph(lif_run, tmp_path):
     back = nir.read(out)
     assert_same_graph(graph, back)
     chain = ["input", "fc_1", "lif_1", "fc_2", "lif_2", "fc_out", "lif_out", "output"]
-    assert [tuple(e) for e in back.edges] == list(zip(chain[:-1], chain[1:]))
+    assert [tuple(e) for e in back.edges] == list(zip(chain[:-1], chain[1:], strict=True))
     assert [type(back.nodes[k]).__name__ for k in chain] == [
         "Input", "Affine", "CubaLIF", "Affine", "CubaLIF", "Affine", "CubaLIF", "Output"]
     policy = mdcsan.load_policy(lif_run, seed=1)
@@ -473,7 +485,7 @@ def test_ilcsan_file_reads_back_as_the_same_graph(ilc_run, tmp_path):
     back = nir.read(out)
     assert_same_graph(graph, back)
     chain = ["input", "fc_1", "lif_1", "fc_2", "lif_2", "fc_out", "lif_out"]
-    assert [tuple(e) for e in back.edges] == [*zip(chain[:-1], chain[1:]), ("lif_out", "rec_out"),
+    assert [tuple(e) for e in back.edges] == [*zip(chain[:-1], chain[1:], strict=True), ("lif_out", "rec_out"),
                                                ("rec_out", "lif_out"), ("lif_out", "fc_readout"),
                                                ("fc_readout", "readout"), ("readout", "output")]
     assert {k: type(v).__name__ for k, v in back.nodes.items()} == {

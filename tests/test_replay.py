@@ -93,7 +93,8 @@ def test_running_norm_matches_numpy():
     np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-10)
     np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-10)
     obs = torch.tensor(data[:3].transpose(1, 0, 2), dtype=torch.float32)  # [E, B, obs]
-    expected = np.clip((data[:3].transpose(1, 0, 2) - data.mean(0)[:, None]) / np.sqrt(data.var(0)[:, None] + NORM_EPS), -3, 3)
+    expected = np.clip((data[:3].transpose(1, 0, 2) - data.mean(0)[:, None]) / np.sqrt(data.var(0)[:, None] + NORM_EPS),
+                       -3, 3)
     np.testing.assert_allclose(norm.normalize(obs).numpy(), expected, rtol=1e-5, atol=1e-5)
     big = torch.full((2, 1, 4), 1e3)
     assert norm.normalize(big).max() == 3.0

@@ -26,7 +26,7 @@ RETURNS = [1.0, 3.0, 5.0, 3.0, math.nan, 2.0, 4.0, 6.0, 100.0]
 
 def records(task="Hopper-v5", config="mdc-san"):
     return [{"task": task, "config": config, "seed": s, "step": t, "return_mean": r}
-            for s, t, r in zip(SEEDS, STEPS, RETURNS)]
+            for s, t, r in zip(SEEDS, STEPS, RETURNS, strict=True)]
 
 
 @pytest.mark.parametrize("values, expected", [

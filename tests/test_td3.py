@@ -47,9 +47,9 @@ def test_seeds_are_independent_to_the_bit():
             a.update(x)
             torch.manual_seed(0)
             b.update(y)
-        for p, q in zip(members(a, [0, 1]), members(b, [0, 1])):
+        for p, q in zip(members(a, [0, 1]), members(b, [0, 1]), strict=True):
             assert torch.equal(p, q)
-        assert any(not torch.equal(p, q) for p, q in zip(members(a, [2]), members(b, [2])))
+        assert any(not torch.equal(p, q) for p, q in zip(members(a, [2]), members(b, [2]), strict=True))
 
 
 def test_termination_ends_bootstrapping_truncation_does_not():
@@ -80,7 +80,7 @@ def test_update_takes_a_mapping_of_the_batch_fields():
     torch.manual_seed(0)
     mb = b.update(x._asdict())
     assert all(torch.equal(ma[k], mb[k]) for k in ma)
-    assert all(torch.equal(p, q) for p, q in zip(members(a, [0, 1]), members(b, [0, 1])))
+    assert all(torch.equal(p, q) for p, q in zip(members(a, [0, 1]), members(b, [0, 1]), strict=True))
 
 
 def test_policy_delay_and_polyak():
@@ -90,20 +90,20 @@ def test_policy_delay_and_polyak():
     target_before = [p.clone() for p in td3.actor_target.parameters()]
     m1 = td3.update(batch(1))
     assert "actor_loss" not in m1
-    assert all(torch.equal(p, q) for p, q in zip(actor_before, td3.actor.parameters()))
+    assert all(torch.equal(p, q) for p, q in zip(actor_before, td3.actor.parameters(), strict=True))
     critic_target_before = [p.clone() for p in td3.critic_target.parameters()]
     m2 = td3.update(batch(1, seed=1))
     assert "actor_loss" in m2
-    for p_t, p0, p in zip(td3.actor_target.parameters(), target_before, td3.actor.parameters()):
+    for p_t, p0, p in zip(td3.actor_target.parameters(), target_before, td3.actor.parameters(), strict=True):
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
-    for p_t, p0, p in zip(td3.critic_target.parameters(), critic_target_before, td3.critic.parameters()):
+    for p_t, p0, p in zip(td3.critic_target.parameters(), critic_target_before, td3.critic.parameters(), strict=True):
         torch.testing.assert_close(p_t, p0 + 0.005 * (p - p0))
     # the actor's loss does not differentiate the critic's parameters and leaves them trainable:
     # the critic trains at the next update
     assert all(p.requires_grad for p in td3.critic.parameters())
     critic_before = [p.clone() for p in td3.critic.parameters()]
     td3.update(batch(1, seed=2))
-    assert all(not torch.equal(p, q) for p, q in zip(critic_before, td3.critic.parameters()))
+    assert all(not torch.equal(p, q) for p, q in zip(critic_before, td3.critic.parameters(), strict=True))
 
 
 def test_bf16_mixed_update_tracks_fp32():
@@ -155,17 +155,17 @@ def test_compiled_update_equals_plain(name, neuron):
         metrics = [td3.update(Batch(*(v.double() for v in batch(2, seed=s)))) for s in range(3)]
         runs.append((metrics, td3))
     (m_plain, plain), (m_comp, comp) = runs
-    for a, b in zip(m_plain, m_comp):
+    for a, b in zip(m_plain, m_comp, strict=True):
         assert a.keys() == b.keys() == {"critic_loss", "q_mean", "actor_loss"}
         for k in a:
             torch.testing.assert_close(b[k], a[k], rtol=1e-10, atol=1e-12)
     start = make_actor(name, 5, 2, seeds=seeds, **options).double()
-    assert any(not torch.equal(p, q) for p, q in zip(plain.actor.parameters(), start.parameters()))
+    assert any(not torch.equal(p, q) for p, q in zip(plain.actor.parameters(), start.parameters(), strict=True))
     for net in ("actor", "critic", "actor_target", "critic_target"):
-        for p, q in zip(getattr(plain, net).parameters(), getattr(comp, net).parameters()):
+        for p, q in zip(getattr(plain, net).parameters(), getattr(comp, net).parameters(), strict=True):
             torch.testing.assert_close(q, p, rtol=1e-10, atol=1e-12)
     for opt in ("actor_opt", "critic_opt"):
-        for sa, sb in zip(getattr(plain, opt).state.values(), getattr(comp, opt).state.values()):
+        for sa, sb in zip(getattr(plain, opt).state.values(), getattr(comp, opt).state.values(), strict=True):
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], rtol=1e-10, atol=1e-14)
 
 
@@ -187,16 +187,16 @@ def test_adam_step_equals_adam_step_of_torch():
                 net[0].weight.grad = net[0].bias.grad = None
         opts[0].step()
         fast()
-        for p, q in zip(nets[0].parameters(), nets[1].parameters()):
+        for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
             assert torch.equal(p, q)
         if step == 5:  # both resume from a checkpoint whose learning rate differs
             net_state, opt_state = copy.deepcopy(nets[0].state_dict()), copy.deepcopy(opts[0].state_dict())
             opt_state["param_groups"][0]["lr"] = 3e-3
             nets[1][0].weight.data.fill_(1.0)  # overwritten by the load below
-            for net, opt in zip(nets, opts):
+            for net, opt in zip(nets, opts, strict=True):
                 net.load_state_dict(net_state)
                 opt.load_state_dict(copy.deepcopy(opt_state))
-    for p, q in zip(nets[0].parameters(), nets[1].parameters()):
+    for p, q in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
         s0, s1 = opts[0].state[p], opts[1].state[q]
         assert all(torch.equal(s0[k], s1[k]) for k in ("exp_avg", "exp_avg_sq", "step"))
     with pytest.raises(ValueError, match="one parameter group of fused Adam"):

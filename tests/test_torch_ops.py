@@ -55,10 +55,10 @@ def test_adam_step_fallback_equals_fused_kernel(weight_decay, monkeypatch):
     """Step counts and moments to the bit; parameters within rounding (the fused kernel's order of
     operations differs from the per-tensor formula's)."""
     fast, public = adam_run(False, weight_decay, monkeypatch), adam_run(True, weight_decay, monkeypatch)
-    for a, b in zip(fast[0], public[0]):
+    for a, b in zip(fast[0], public[0], strict=True):
         torch.testing.assert_close(b, a, **ADAM_TOLERANCE)
-    for fast_list, public_list in zip(fast[1:], public[1:]):
-        assert all(torch.equal(a, b) for a, b in zip(fast_list, public_list))
+    for fast_list, public_list in zip(fast[1:], public[1:], strict=True):
+        assert all(torch.equal(a, b) for a, b in zip(fast_list, public_list, strict=True))
     assert all(float(s) == 5.0 for s in public[3])
 
 
@@ -73,7 +73,7 @@ def test_adam_step_fallback_is_torch_adam_to_the_bit(weight_decay, monkeypatch):
         for p in ref:
             p.grad = torch.randn(p.shape, generator=g)
         opt.step()
-    for p, q, m, v in zip(ref, params, exp_avgs, exp_avg_sqs):
+    for p, q, m, v in zip(ref, params, exp_avgs, exp_avg_sqs, strict=True):
         assert torch.equal(p.detach(), q)
         assert torch.equal(opt.state[p]["exp_avg"], m) and torch.equal(opt.state[p]["exp_avg_sq"], v)
 
@@ -88,8 +88,8 @@ def test_lerp_fallback_equals_foreach_to_the_bit(monkeypatch):
         out = [s.clone() for s in starts]
         torch_ops.lerp_(out, ends, 0.005)
         results.append(out)
-    assert all(torch.equal(a, b) for a, b in zip(*results))
-    assert all(torch.equal(a, s.lerp(e, 0.005)) for a, s, e in zip(results[1], starts, ends))
+    assert all(torch.equal(a, b) for a, b in zip(*results, strict=True))
+    assert all(torch.equal(a, s.lerp(e, 0.005)) for a, s, e in zip(results[1], starts, ends, strict=True))
 
 
 def test_with_own_code(public):
@@ -148,18 +148,18 @@ def test_td3_update_on_both_paths(name, monkeypatch):
     computed from parameters that differ by it, within rtol 1e-4, atol 1e-6."""
     first_fast, first_public = (td3_run(name, p, monkeypatch, updates=1)[0] for p in (False, True))
     for net in ("actor", "critic", "actor_target", "critic_target"):
-        pairs = zip(getattr(first_fast, net).parameters(), getattr(first_public, net).parameters())
+        pairs = zip(getattr(first_fast, net).parameters(), getattr(first_public, net).parameters(), strict=True)
         assert all(torch.equal(p, q) for p, q in pairs)
     (fast, m_fast), (public, m_public) = (td3_run(name, p, monkeypatch) for p in (False, True))
     assert m_fast[0].keys() == {"critic_loss", "q_mean", "actor_loss"}
-    for a, b in zip(m_fast, m_public):
+    for a, b in zip(m_fast, m_public, strict=True):
         for k in a:
             torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-6)
     for net in ("actor", "critic", "actor_target", "critic_target"):
-        for p, q in zip(getattr(fast, net).parameters(), getattr(public, net).parameters()):
+        for p, q in zip(getattr(fast, net).parameters(), getattr(public, net).parameters(), strict=True):
             torch.testing.assert_close(q, p, **ADAM_TOLERANCE)
     for opt in ("actor_opt", "critic_opt"):
-        for sa, sb in zip(getattr(fast, opt).state.values(), getattr(public, opt).state.values()):
+        for sa, sb in zip(getattr(fast, opt).state.values(), getattr(public, opt).state.values(), strict=True):
             assert torch.equal(sa["step"], sb["step"])
             torch.testing.assert_close(sb["exp_avg"], sa["exp_avg"], **ADAM_TOLERANCE)
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], **ADAM_TOLERANCE)

@@ -72,17 +72,20 @@ def test_same_command_twice_gives_identical_evaluations(tmp_path):
     args = ["--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "0", "1"]
     a = rows(train(tmp_path, "a", *args) / "evaluations.csv")
     b = rows(train(tmp_path, "b", *args) / "evaluations.csv")
-    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    def strip(rs):
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+
     assert strip(a) == strip(b)
 
 
 def test_seed_in_a_group_starts_like_its_own_run(tmp_path):
-    from mdcsan.actors import make_actor
     import torch
+
+    from mdcsan.actors import make_actor
 
     one = make_actor("mdc-san", 11, 3, seeds=(1,))
     two = make_actor("mdc-san", 11, 3, seeds=(0, 1))
-    assert all(torch.equal(p[0], q[1]) for p, q in zip(one.parameters(), two.parameters()))
+    assert all(torch.equal(p[0], q[1]) for p, q in zip(one.parameters(), two.parameters(), strict=True))
 
 
 def test_existing_folder_needs_resume_or_force(tmp_path, capsys):
@@ -116,8 +119,8 @@ def test_dan_learns_pendulum(tmp_path):
     default for long runs)."""
     run_dir = tmp_path / "pendulum"
     assert main(["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "20000",
-                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--fused", "--run-dir", str(run_dir),
-                 "--no-progress"]) == 0
+                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--fused",
+                 "--run-dir", str(run_dir), "--no-progress"]) == 0
     best = {}
     for r in rows(run_dir / "evaluations.csv"):
         best[r["seed"]] = max(best.get(r["seed"], -np.inf), float(r["return_mean"]))

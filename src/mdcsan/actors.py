@@ -153,6 +153,8 @@ class IntraLayer(nn.Module):
     and ``lateral`` weights never train: spec section 8.1.)
     """
 
+    mask: Tensor | None  # a buffer
+
     def __init__(self, kind: str, groups: int, size: int, generators: Sequence[torch.Generator]) -> None:
         super().__init__()
         if kind not in CONNECTIONS or kind == "none":
@@ -203,7 +205,7 @@ class IntraLayer(nn.Module):
         step-by-step reference."""
         out = torch.zeros_like(spikes_prev)
         if self.weight is not None:
-            out = out + recurrent_input(spikes_prev, self.matrix())
+            out = out + recurrent_input(spikes_prev, self.matrix())  # type: ignore[arg-type]  # a tensor with weight
         if self.self_weight is not None:
             out = out + self.self_weight * spikes_prev
         if self.bias is not None:
@@ -282,7 +284,7 @@ class SpikingActor(Actor):
             self.encoder = PopEncoder(self.n_seeds, obs_dim, pop_size, tuple(mu_range), sigma_init)
             in_size = obs_dim * pop_size
         sizes = [in_size, *hidden_sizes, act_dim * out_pop_size]
-        self.layers = nn.ModuleList(EnsembleLinear(a, b, gens) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.layers = nn.ModuleList(EnsembleLinear(a, b, gens) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
         kind = NEURONS[neuron]
         self.neurons = nn.ModuleList(
@@ -366,16 +368,17 @@ class SpikingActor(Actor):
         self.check_obs(obs)
         inputs = self.input_spikes(self.stimulation(obs), generator)
         states = [None] * len(self.layers)
-        count, o_out, u, voltages = 0.0, None, 0.0, []
+        count: float | Tensor = 0.0
+        o_out, u, voltages = None, 0.0, []
         for t in range(self.timesteps):
             o = inputs[:, t]
-            for i, (layer, neuron) in enumerate(zip(self.layers, self.neurons)):
+            for i, (layer, neuron) in enumerate(zip(self.layers, self.neurons, strict=True)):
                 x = layer(o)
                 if i + 1 == len(self.layers) and self.intra is not None:
                     x = x + self.intra.current(torch.zeros_like(x) if o_out is None else o_out)
                 if states[i] is None:
-                    states[i] = neuron.initial_state(x)
-                o, states[i] = neuron.step(x, states[i])
+                    states[i] = neuron.initial_state(x)  # type: ignore[operator]  # nn.Module attribute
+                o, states[i] = neuron.step(x, states[i])  # type: ignore[operator]  # nn.Module attribute
             o_out = o
             count = count + o
             if self.readout != "rate":

@@ -17,6 +17,7 @@ import resource
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -39,7 +40,7 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
               buffer_size: int = TrainConfig.buffer_size,
-              ready: Callable[[], None] | None = None) -> dict[str, Any]:
+              ready: Callable[[], object] | None = None) -> dict[str, Any]:
     """Measure ``steps`` training steps of ``seeds`` trained together after ``warmup`` random
     steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
     called between the warm-up and the timed steps. The replay store has training's capacity
@@ -55,7 +56,7 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
                       buffer_size=buffer_size, device=device, progress=False, fused=fused,
                       precision=precision)
     with tempfile.TemporaryDirectory(prefix="mdcsan-bench-") as tmp:
-        trainer = prepare_run(cfg, tmp)
+        trainer = prepare_run(cfg, Path(tmp))
         try:
             return _measure(trainer, steps, warmup, ready)
         finally:
@@ -67,7 +68,7 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], None] | None) -> dict[str, Any]:
+def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], object] | None) -> dict[str, Any]:
     cfg, dev, td3 = trainer.cfg, trainer.device, trainer.td3
 
     def one_step(times: dict[str, float] | None) -> None:
@@ -202,7 +203,8 @@ def format_result(r: dict[str, Any]) -> str:
             f"  per seed   {r['steps_per_s_per_seed']:.1f} steps/s\n"
             f"  aggregate  {r['seed_steps_per_s']:.1f} seed-steps/s\n"
             f"  time       {parts}\n"
-            f"  update     {r['update_ms']:.2f} ms, {r['update_gflop']:.3f} GFLOP, {r['achieved_gflop_per_s']:.1f} GFLOP/s\n"
+            f"  update     {r['update_ms']:.2f} ms, {r['update_gflop']:.3f} GFLOP, "
+            f"{r['achieved_gflop_per_s']:.1f} GFLOP/s\n"
             f"  memory     peak RSS {r['peak_rss_mb']:.0f} MB"
             + (f", peak CUDA {r['peak_cuda_mb']:.0f} MB" if r["peak_cuda_mb"] is not None else "")
             + f"\n  warm-up    {r['warmup_s']:.1f} s (random steps, first updates, compilation)")

@@ -50,7 +50,7 @@ class PopEncoder(nn.Module):
         n_seeds: int,
         obs_dim: int,
         pop_size: int = 10,
-        mu_range: tuple[float, float] = (-3.0, 3.0),
+        mu_range: Sequence[float] = (-3.0, 3.0),
         sigma_init: float = math.sqrt(0.15),
     ) -> None:
         super().__init__()

@@ -87,8 +87,9 @@ class Collector:
         if bad.any():
             k = int(np.nonzero(bad)[0][0])
             raise NonFiniteError(
-                f"task {self.cfg.env} returned a NaN or infinite {'observation' if bad_obs[k] else 'reward'}{where} at "
-                f"step {step} for seed {seeds[k]}; the run stopped before using it. {self.failure_hint('fix the task')}")
+                f"task {self.cfg.env} returned a NaN or infinite {'observation' if bad_obs[k] else 'reward'}"
+                f"{where} at step {step} for seed {seeds[k]}; the run stopped before using it. "
+                f"{self.failure_hint('fix the task')}")
 
     def act(self, policy: Policy, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Actions in [-1, 1] ``[E, act_dim]`` for the current observations at step ``step`` (steps

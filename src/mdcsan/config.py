@@ -149,7 +149,8 @@ class TrainConfig:
         for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "precision"):
             choices = _field(name).metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
-                raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; choose one of: {', '.join(choices)}")
+                raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; "
+                                f"choose one of: {', '.join(choices)}")
         for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
                      "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
                      "critic_lr", "timesteps"):

@@ -110,7 +110,7 @@ class EnsembleMLP(nn.Module):
     def __init__(self, sizes: Sequence[int], generators: Sequence[torch.Generator]) -> None:
         super().__init__()
         self.layers = nn.ModuleList(
-            EnsembleLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:])
+            EnsembleLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
         )
 
     def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:

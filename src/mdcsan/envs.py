@@ -96,10 +96,10 @@ def task_spec(env: gym.Env, env_id: str) -> TaskSpec:
     spec = env.spec
     return TaskSpec(
         env_id=env_id,
-        obs_dim=int(env.observation_space.shape[0]),
-        act_dim=int(env.action_space.shape[0]),
-        act_low=env.action_space.low.astype(np.float64),
-        act_high=env.action_space.high.astype(np.float64),
+        obs_dim=int(env.observation_space.shape[0]),  # type: ignore[index]  # Box spaces: check_spaces
+        act_dim=int(env.action_space.shape[0]),  # type: ignore[index]  # Box spaces: check_spaces
+        act_low=env.action_space.low.astype(np.float64),  # type: ignore[attr-defined]  # Box spaces: check_spaces
+        act_high=env.action_space.high.astype(np.float64),  # type: ignore[attr-defined]  # Box spaces: check_spaces
         max_episode_steps=spec.max_episode_steps if spec is not None else None,
     )
 
@@ -167,14 +167,15 @@ def set_env_state(env: gym.Env, state: dict) -> None:
         import mujoco
 
         buf = np.asarray(state["mujoco"], dtype=np.float64)
-        mujoco.mj_setState(base.model, base.data, buf, mujoco.mjtState.mjSTATE_INTEGRATION)
-        mujoco.mj_forward(base.model, base.data)
+        mujoco.mj_setState(base.model, base.data, buf,  # type: ignore[attr-defined]  # a MujocoEnv's own
+                           mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(base.model, base.data)  # type: ignore[attr-defined]  # a MujocoEnv's own
     else:
-        base.state = np.asarray(state["state"], dtype=np.float64)
+        base.state = np.asarray(state["state"], dtype=np.float64)  # type: ignore[attr-defined]  # classic control's
         if "last_u" in state:
-            base.last_u = state["last_u"]
+            base.last_u = state["last_u"]  # type: ignore[attr-defined]  # a classic-control env's own
 
 
 def reset_all(envs: Sequence[gym.Env], seeds: Sequence[int | None]) -> np.ndarray:
     """Reset every task (seeded where a seed is given); observations ``[n, obs_dim]``."""
-    return np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)]).astype(np.float64)
+    return np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]).astype(np.float64)

@@ -42,7 +42,7 @@ class Evaluator:
         active = np.ones((e, n), dtype=bool)
         for _ in range(self.max_steps):
             actions = act(obs, active)
-            for i, j in zip(*np.nonzero(active)):
+            for i, j in zip(*np.nonzero(active), strict=True):
                 o, r, term, trunc, _ = self.envs[i][j].step(actions[i, j])
                 obs[i, j] = o
                 returns[i, j] += r

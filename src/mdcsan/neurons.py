@@ -143,14 +143,15 @@ class DN(nn.Module):
         super().__init__()
         if len(theta) != 4:
             raise ValueError(f"theta must be (theta_v, theta_u, theta_r, theta_s), got {theta!r}")
-        self.theta = tuple(float(t) for t in theta)
+        # four floats: len(theta) is checked above
+        self.theta: tuple[float, float, float, float] = tuple(float(t) for t in theta)  # type: ignore[assignment]
         self.current_decay, self.threshold, self.window = current_decay, threshold, window
 
     def initial_state(self, like: Tensor) -> DNState:
         z = torch.zeros_like(like)
         return DNState(z, z, z, z)
 
-    def thetas(self) -> Tensor | tuple[float, ...]:
+    def thetas(self) -> Tensor | tuple[float, float, float, float]:
         return self.theta
 
     def step(self, x: Tensor, state: DNState, surrogate: bool = True) -> tuple[Tensor, DNState]:
@@ -269,13 +270,13 @@ def _chain(neuron: nn.Module, syn: Tensor, timesteps: int, constant: bool,
            surrogate: bool = True, recurrent: Tensor | None = None) -> tuple[Tensor, list]:
     """:func:`run_layer`'s spikes ``[E, T, B, n]`` and the neuron state after every step
     (``surrogate``: as in :func:`spike`)."""
-    state = neuron.initial_state(syn if constant else syn[:, 0])
+    state = neuron.initial_state(syn if constant else syn[:, 0])  # type: ignore[operator]  # nn.Module attribute
     out, states = [], []
     for t in range(timesteps):
         x = syn if constant else syn[:, t]
         if recurrent is not None and t > 0:
             x = x + recurrent_input(state.spikes, recurrent)
-        o, state = neuron.step(x, state, surrogate)
+        o, state = neuron.step(x, state, surrogate)  # type: ignore[operator]  # nn.Module attribute
         out.append(o)
         states.append(state)
     return torch.stack(out, dim=1), states
@@ -419,10 +420,10 @@ def run_layer_fast(neuron: nn.Module, syn: Tensor, timesteps: int, constant: boo
     V of each step (and U for learnable DNs): the same spikes, the same gradients (tested, with
     and without ``recurrent`` weights, whose gradient it returns too), a fraction of the memory
     traffic. The training path of the spiking actors."""
-    kind = NEURONS[neuron.kind]
+    kind = NEURONS[neuron.kind]  # type: ignore[index]  # nn.Module attribute
     if not kind.second_order:
         return _LIFChain.apply(syn, recurrent, neuron, timesteps, constant)[0]
-    theta = neuron.thetas() if kind.learnable_theta else None
+    theta = neuron.thetas() if kind.learnable_theta else None  # type: ignore[operator]  # nn.Module attribute
     return _DNChain.apply(syn, theta, recurrent, neuron, timesteps, constant)[0]
 
 
@@ -449,12 +450,12 @@ def simulate(kind: str, x: np.ndarray, **params) -> dict[str, np.ndarray]:
     if xs.ndim not in (1, 2):
         raise ValueError(f"x must have shape [T] or [T, N], got {tuple(xs.shape)}")
     neuron = NEURONS[kind].module(**params)
-    state = neuron.initial_state(xs[0])
+    state = neuron.initial_state(xs[0])  # type: ignore[operator]  # nn.Module attribute
     fields = state._fields
     trace: dict[str, list[Tensor]] = {f: [] for f in fields}
     with torch.no_grad():
         for t in range(xs.shape[0]):
-            _, state = neuron.step(xs[t], state)
+            _, state = neuron.step(xs[t], state)  # type: ignore[operator]  # nn.Module attribute
             for f in fields:
                 trace[f].append(getattr(state, f))
     return {f: torch.stack(v).numpy() for f, v in trace.items()}

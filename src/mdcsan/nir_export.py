@@ -297,14 +297,14 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
     edges: list[tuple[str, str]] = []
     prev = "input"
     recurrent, beta = intra_layer_terms(actor)
-    for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons)):
+    for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
         tag = "out" if i == n_layers - 1 else str(i + 1)
-        w = _as_array(layer.weight[0]).T.copy()  # [in, out] -> NIR's [out, in]
-        b = _as_array(layer.bias[0, 0])
+        w = _as_array(layer.weight[0]).T.copy()  # type: ignore[index]  # [in, out] -> NIR's [out, in]
+        b = _as_array(layer.bias[0, 0])  # type: ignore[index]  # nn.Module attribute
         if tag == "out" and beta is not None:
             b = b + beta  # J_t's beta joins the input of every step t = 1..T (spec 1.3, 8.3)
         nodes[f"fc_{tag}"] = nir.Affine(weight=w, bias=b)
-        nodes[f"lif_{tag}"] = lif_to_cubalif(neuron, layer.out_features, dt)
+        nodes[f"lif_{tag}"] = lif_to_cubalif(neuron, layer.out_features, dt)  # type: ignore[arg-type]  # LIF, int
         edges += [(prev, f"fc_{tag}"), (f"fc_{tag}", f"lif_{tag}")]
         prev = f"lif_{tag}"
     if recurrent is not None:  # J_t's W O_{t-1}: a cycle, simulated with the previous step's spikes
@@ -317,11 +317,11 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
         nodes["fc_readout"] = nir.Affine(weight=dw, bias=db)
         nodes["readout"] = integrator_node(actor.readout_decay, actor.act_dim, dt)
         edges += [("lif_out", "fc_readout"), ("fc_readout", "readout")]
-        prev, out_size = "readout", actor.act_dim
+        prev, out_size = "readout", actor.act_dim  # type: ignore[assignment]  # nn.Module attribute
     nodes["output"] = nir.Output(output_type={"output": np.array([out_size])})
     edges.append((prev, "output"))
 
-    first = actor.neurons[0]
+    first: LIF = actor.neurons[0]  # type: ignore[assignment]  # check_exportable: LIF neurons
     if actor.encoder is None:
         encoder: dict[str, Any] = {"kind": "poisson-probability", "clip": 3.0,
                                    "formula": "a = clamp((s + clip) / (2 clip), 0, 1)"}
@@ -448,7 +448,7 @@ def export_nir(run_dir: str | Path, out: str | Path, seed: int | None = None, dt
         why = "is not a folder" if out.parent.exists() else "does not exist"
         raise UserError(f"cannot write {out}: {out.parent} {why}")
     policy = load_policy(run_dir, seed)
-    file = Path(run_dir) if Path(run_dir).is_file() else policy_path(run_dir, policy.seed)
+    file = Path(run_dir) if Path(run_dir).is_file() else policy_path(Path(run_dir), policy.seed)
     stored = torch.load(file, map_location="cpu", weights_only=True)  # load_policy has read it once already
     var, eps = stored.get("obs_var"), stored.get("eps")
     graph = to_nir(policy, dt, source=f"seed {policy.seed} of {run_dir}",
@@ -558,13 +558,13 @@ class NIRHost:
         out = torch.as_tensor(np.asarray(output, np.float32))
         if self.readout == "rate":
             fr = out.mean(dim=0)  # [B, M * J_out]
-            m, j = self.weight.shape
+            m, j = self.weight.shape  # type: ignore[union-attr]  # set for the rate readout
             groups = fr.reshape(fr.shape[0], m, j)
             a = (groups * torch.from_numpy(self.weight)).sum(-1) + torch.from_numpy(self.bias)
         else:
             a = voltage_readout(out.unsqueeze(0), self.readout)[0]  # [1, T, B, M] -> [B, M]
-        a = (self.act_limit * torch.tanh(a)).numpy()
-        return to_bounds(a.astype(np.float64) / self.act_limit, self.act_low, self.act_high)
+        actions = (self.act_limit * torch.tanh(a)).numpy()
+        return to_bounds(actions.astype(np.float64) / self.act_limit, self.act_low, self.act_high)
 
 
 def reference_spikes(actor: SpikingActor, obs: Tensor, generator: torch.Generator | None = None

@@ -51,7 +51,7 @@ from .runs import policy_path, save_policy, versions, write_json
 try:
     from numpy._core.multiarray import _reconstruct
 except ImportError:  # numpy < 2
-    from numpy.core.multiarray import _reconstruct
+    from numpy.core.multiarray import _reconstruct  # type: ignore[no-redef]  # the same function, numpy 1's path
 
 #: PopSAN's spiking constants (its ``ENCODER_REGULAR_VTH``, ``NEURON_VTH``, ``NEURON_CDECAY``,
 #: ``NEURON_VDECAY``, ``SPIKE_PSEUDO_GRAD_WINDOW`` and ``spike_ts``) as ``lif-san`` options.

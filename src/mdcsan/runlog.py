@@ -43,7 +43,8 @@ class RunLogs:
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except ImportError:
-                raise UserError("--tensorboard needs the tensorboard package: pip install 'mdcsan[tensorboard]'") from None
+                raise UserError("--tensorboard needs the tensorboard package: "
+                                "pip install 'mdcsan[tensorboard]'") from None
             self.writer = SummaryWriter(str(self.run_dir / "tensorboard"))
 
     def line(self, step: int, message: str) -> None:

@@ -190,8 +190,9 @@ class ReplayChunks:
             next_id += 1
         # a chunk is wholly overwritten once every seed with slots in it has written a full ring since
         now = chunk["written"].tolist()
-        records = [r for r in records if not all(c == 0 or now[k] - w >= store.capacity
-                                                 for k, (w, c) in enumerate(zip(r["written"], r["count"])))]
+        records = [r for r in records
+                   if not all(c == 0 or now[k] - w >= store.capacity
+                              for k, (w, c) in enumerate(zip(r["written"], r["count"], strict=True)))]
         return {"chunks": records, "next_id": next_id, **store.cursor()}
 
     def commit(self, saved: dict[str, Any]) -> None:

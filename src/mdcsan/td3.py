@@ -14,6 +14,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from .critics import TwinCritic
 from .replay import Batch, RunningNorm
 from .torch_ops import adam_step_, lerp_, raise_recompile_limit, with_own_code
 
@@ -21,7 +22,7 @@ PRECISIONS = ("fp32", "bf16-mixed")
 
 
 def _set_grads(params: list[Tensor], grads: tuple[Tensor, ...]) -> None:
-    for p, g in zip(params, grads):
+    for p, g in zip(params, grads, strict=True):
         p.grad = g
 
 
@@ -57,7 +58,7 @@ class AdamStep:
                               [s["step"] for s in states])
                 self.source = self.opt.state
             return
-        exp_avgs, exp_avg_sqs, steps = self.lists
+        exp_avgs, exp_avg_sqs, steps = self.lists  # type: ignore[misc]  # set with self.source above
         adam_step_(params, grads, exp_avgs, exp_avg_sqs, steps, lr=group["lr"], beta1=group["betas"][0],
                    beta2=group["betas"][1], weight_decay=group["weight_decay"], eps=group["eps"])
 
@@ -109,7 +110,8 @@ def func_gradients(module: nn.Module, loss: Callable[..., Any]) -> Gradients:
 
     def grads(params: list[Tensor], *args: Any) -> tuple[tuple[Tensor, ...], Any]:
         def summed(params: list[Tensor]) -> tuple[Tensor, Any]:
-            out = torch.func.functional_call(bound, {f"module.{n}": p for n, p in zip(names, params)}, args)
+            out = torch.func.functional_call(bound, {f"module.{n}": p for n, p in zip(names, params, strict=True)},
+                                             args)
             return _summed(out), out
 
         g, (_, out) = torch.func.grad_and_value(summed, has_aux=True)(params)
@@ -138,7 +140,7 @@ class TD3Config:
 class TD3:
     """Actor, twin critics, their targets and optimisers. Actions live in [-1, 1]."""
 
-    def __init__(self, actor: nn.Module, critic: nn.Module, norm: RunningNorm, config: TD3Config) -> None:
+    def __init__(self, actor: nn.Module, critic: TwinCritic, norm: RunningNorm, config: TD3Config) -> None:
         self.actor, self.critic, self.norm, self.cfg = actor, critic, norm, config
         self.actor_target = copy.deepcopy(actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
@@ -146,8 +148,9 @@ class TD3:
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr, fused=True)
         self._actor_step, self._critic_step = AdamStep(self.actor_opt), AdamStep(self.critic_opt)
         # gathered once: walking the modules for their parameters costs more than the Polyak kernel
-        self._critic_params, self._actor_params = list(critic.parameters()), list(actor.parameters())
-        self._polyak_targets = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        self._critic_params: list[Tensor] = list(critic.parameters())
+        self._actor_params: list[Tensor] = list(actor.parameters())
+        self._polyak_targets: list[Tensor] = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         self._polyak_sources = [*self._actor_params, *self._critic_params]
         self.updates = 0
         self._critic_grads = autograd_gradients(self.critic_loss)
@@ -160,7 +163,7 @@ class TD3:
         """The matmul precision context of the update (a no-op for fp32)."""
         return torch.autocast(self._device_type, dtype=torch.bfloat16, enabled=self.cfg.precision == "bf16-mixed")
 
-    def compile(self) -> "TD3":
+    def compile(self) -> TD3:
         """Compile the gradients of both losses with TorchInductor (static shapes), each as one graph
         of forward and backward pass (:func:`func_gradients`): the target, the actor's neuron
         chains and the critic's layers fuse into a few loops. Same results as the plain update

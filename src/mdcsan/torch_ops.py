@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import os
 import types
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import torch
@@ -41,8 +41,8 @@ HAS_CODE_RENAME: bool = hasattr(types.CodeType, "replace") and hasattr(types.Cod
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def adam_step_(params: Sequence[Tensor], grads: Sequence[Tensor], exp_avgs: Sequence[Tensor],
-               exp_avg_sqs: Sequence[Tensor], steps: Sequence[Tensor], *, lr: float, beta1: float,
+def adam_step_(params: list[Tensor], grads: list[Tensor], exp_avgs: list[Tensor],
+               exp_avg_sqs: list[Tensor], steps: list[Tensor], *, lr: float, beta1: float,
                beta2: float, weight_decay: float, eps: float) -> None:
     """One Adam step (Kingma and Ba 2015, Algorithm 1; ``torch.optim.Adam`` without amsgrad or
     maximize) on lists of tensors, in place: each step count (a float scalar tensor, as Adam keeps
@@ -64,7 +64,7 @@ def adam_step_(params: Sequence[Tensor], grads: Sequence[Tensor], exp_avgs: Sequ
         torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
                            beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False)
         return
-    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps, strict=True):
         t += 1
         if weight_decay != 0:
             g = g.add(p, alpha=weight_decay)
@@ -76,7 +76,7 @@ def adam_step_(params: Sequence[Tensor], grads: Sequence[Tensor], exp_avgs: Sequ
         p.addcdiv_(m, (v.sqrt() / bias_correction2_sqrt).add_(eps), value=-step_size)
 
 
-def lerp_(starts: Sequence[Tensor], ends: Sequence[Tensor], weight: float) -> None:
+def lerp_(starts: list[Tensor], ends: list[Tensor], weight: float) -> None:
     """``starts[i] += weight * (ends[i] - starts[i])`` in place for every i, tensors of any shape
     (``starts[i]`` and ``ends[i]`` alike): ``Tensor.lerp_`` over two lists.
 
@@ -85,7 +85,7 @@ def lerp_(starts: Sequence[Tensor], ends: Sequence[Tensor], weight: float) -> No
     if HAS_FOREACH_LERP and not public_only:
         torch._foreach_lerp_(starts, ends, weight)
         return
-    for start, end in zip(starts, ends):
+    for start, end in zip(starts, ends, strict=True):
         start.lerp_(end, weight)
 
 

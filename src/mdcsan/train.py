@@ -305,7 +305,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "policies/seed_K.pt, log.txt. SIGINT or SIGTERM finish the step, write a checkpoint and exit with 128 + the "
         "signal; --resume continues exactly where the last checkpoint stopped.")
     add_flags(p)
-    p.add_argument("--run-dir", type=Path, default=argparse.SUPPRESS, help="run folder to create (default runs/ENV-ACTOR)")
+    p.add_argument("--run-dir", type=Path, default=argparse.SUPPRESS,
+                   help="run folder to create (default runs/ENV-ACTOR)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", default=argparse.SUPPRESS,
                    help="continue the run in RUN_DIR exactly from its checkpoint; only "
                    f"{', '.join(flag_name(k) for k in RESUMABLE_CHANGES)} may change")

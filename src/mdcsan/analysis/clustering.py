@@ -102,7 +102,7 @@ def plot_thetas(thetas: ArrayLike, result: dict[str, Any], path: Path) -> Path:
     fig = Figure(figsize=(10.0, 5.4), dpi=120)
     axes = fig.subplots(1, 2)
     cmap = colormaps["tab10"]
-    for ax, (i, j), letter in zip(axes, ((0, 1), (2, 3)), "ab"):
+    for ax, (i, j), letter in zip(axes, ((0, 1), (2, 3)), "ab", strict=True):
         for c in range(result["k"]):
             members = x[result["labels"] == c]
             ax.scatter(members[:, i], members[:, j], s=6, alpha=0.35, color=cmap(c % 10), lw=0,

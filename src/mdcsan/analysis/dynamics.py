@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib import colormaps
@@ -35,6 +36,9 @@ from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from ..neurons import THETA_STAR, simulate
+
+if TYPE_CHECKING:
+    from matplotlib.typing import LegendLocType  # matplotlib >= 3.9
 
 #: Neuron constants of docs/design.md, 'Neurons', passed explicitly to ``simulate`` so the figures and
 #: the equilibria use the same values.
@@ -231,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _decorate(ax: Axes, title: str, legend_loc: str) -> None:
+def _decorate(ax: Axes, title: str, legend_loc: LegendLocType) -> None:
     ax.axhline(0.0, color="black", lw=0.8)
     ax.axvline(THRESHOLD, color="0.4", ls=":", lw=1)
     ax.axvspan(THRESHOLD, ax.get_xlim()[1], color="0.9", zorder=0)

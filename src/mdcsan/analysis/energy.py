@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -82,7 +82,7 @@ def count_ops(layer_sizes: Sequence[tuple[int, int]], input_spikes: Sequence[flo
     if timesteps < 1:
         raise ValueError(f"timesteps must be at least 1, got {timesteps}")
     ac = mac = 0.0
-    for (n_in, n_out), spikes in zip(layer_sizes, input_spikes):
+    for (n_in, n_out), spikes in zip(layer_sizes, input_spikes, strict=True):
         if spikes is None:
             mac += n_in * n_out
         else:
@@ -93,7 +93,7 @@ def count_ops(layer_sizes: Sequence[tuple[int, int]], input_spikes: Sequence[flo
     return {"ac": ac, "mac": mac, "mac_naive": timesteps * mac}
 
 
-def _layer_sizes(layers: Sequence[Any]) -> list[tuple[int, int]]:
+def _layer_sizes(layers: Iterable[Any]) -> list[tuple[int, int]]:
     return [(layer.in_features, layer.out_features) for layer in layers]
 
 
@@ -134,12 +134,13 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
                 raise UserError(f"firing rate of {name} must lie in [0, 1] (spikes per neuron and "
                                 f"timestep), got {rate}")
         spikes = [None if name in analog else float(rates[name]) * n_in * t
-                  for name, (n_in, _) in zip(presynaptic, sizes)]
+                  for name, (n_in, _) in zip(presynaptic, sizes, strict=True)]
         synaptic = count_ops(sizes, spikes, t)
         encoder = actor.obs_dim if actor.encoder is None else actor.obs_dim * actor.encoder.pop_size
         n_out = actor.act_dim * actor.decoder.group_size
         if fed_back:  # spikes of steps 1..T-1 to fan_out neurons of their population each
-            intra_ac = float(rates["output_fed_back"]) * n_out * (t - 1) * actor.intra.fan_out
+            intra_ac = (float(rates["output_fed_back"]) * n_out * (t - 1)
+                        * actor.intra.fan_out)  # type: ignore[union-attr]  # fed_back: intra is set
         if voltage:  # one accumulate into its integrator neuron per output spike
             decoder_ac, decoder = float(rates["output"]) * n_out * t, 0
         else:
@@ -288,7 +289,7 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
              f"{r['energy_pj'] / 1e3:.2f}", f"{r['pop_dan_energy_pj'] / 1e3:.2f}", f"{r['dan_energy_pj'] / 1e3:.2f}",
              f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}"] for r in rows]
     widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
-    return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(line, widths)) for line in [header, *body])
+    return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in [header, *body])
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

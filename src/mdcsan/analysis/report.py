@@ -58,7 +58,8 @@ PROTOCOL_SETTINGS = ("det_threshold",)
 
 TABLE_COLUMNS = (
     "task", "configuration", "actor", "max_avg_return", "max_avg_step", "max_avg_seeds", "final_iqm",
-    "final_ci_low", "final_ci_high", "after_start_iqm", "after_start_ci_low", "after_start_ci_high", "n_seeds", "final_step_min", "final_step_max", "runs",
+    "final_ci_low", "final_ci_high", "after_start_iqm", "after_start_ci_low", "after_start_ci_high", "n_seeds",
+    "final_step_min", "final_step_max", "runs",
 )
 
 
@@ -118,7 +119,8 @@ def load_run(run_dir: Path) -> Run:
     start_steps = config.get("start_steps", defaults.start_steps)
     if not isinstance(start_steps, int):
         raise UserError(f"'start_steps' in {config_path} must be a whole number")
-    return Run(run_dir, config["env"], config["actor"], configuration_label(config["actor"], {**options, **conventions}),
+    label = configuration_label(config["actor"], {**options, **conventions})
+    return Run(run_dir, config["env"], config["actor"], label,
                evaluations, start_steps)
 
 
@@ -159,7 +161,7 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
     table_md.write_text(_markdown(rows))
-    written = {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
+    written: dict[str, Any] = {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
     written["energy"] = []
     for d in run_dirs:
         if _has_firing_rates(Path(d)):
@@ -187,7 +189,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
         "95% bootstrap CI). Folders of the same task and configuration are merged.",
     )
-    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="run folders written by `mdcsan train`")
+    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
+                        help="run folders written by `mdcsan train`")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the figures and tables")
     parser.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH, metavar="N",
                         help=f"centred moving average over N evaluations for the curves, 1 for none "
@@ -267,7 +270,7 @@ def _columns(runs: list[Run]) -> tuple[list[int], list[int], list[float]]:
 def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
     seeds, steps, returns = _columns(runs)
     records = [{"task": task, "config": label, "seed": s, "step": t, "return_mean": r}
-               for s, t, r in zip(seeds, steps, returns)]
+               for s, t, r in zip(seeds, steps, returns, strict=True)]
     (best,) = max_of_seed_average(records)
     final = final_returns(seeds, steps, returns)
     values = [v for _, v in final.values()]

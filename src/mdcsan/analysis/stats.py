@@ -104,7 +104,7 @@ def final_returns(seeds: ArrayLike, steps: ArrayLike, returns: ArrayLike) -> dic
     """
     seed_arr, step_arr, ret_arr = _columns(seeds, steps, returns)
     out: dict[int, tuple[int, float]] = {}
-    for s, t, r in zip(seed_arr.tolist(), step_arr.tolist(), ret_arr.tolist()):
+    for s, t, r in zip(seed_arr.tolist(), step_arr.tolist(), ret_arr.tolist(), strict=True):
         if np.isfinite(r) and (s not in out or t > out[s][0]):
             out[s] = (t, r)
     return dict(sorted(out.items()))
@@ -117,7 +117,7 @@ def mean_after(seeds: ArrayLike, steps: ArrayLike, returns: ArrayLike, after: in
     seed_arr, step_arr, ret_arr = _columns(seeds, steps, returns)
     keep = (step_arr > after) & np.isfinite(ret_arr)
     out: dict[int, list[float]] = {}
-    for s, r in zip(seed_arr[keep].tolist(), ret_arr[keep].tolist()):
+    for s, r in zip(seed_arr[keep].tolist(), ret_arr[keep].tolist(), strict=True):
         out.setdefault(s, []).append(r)
     return {s: float(np.mean(v)) for s, v in sorted(out.items())}
 
@@ -166,7 +166,7 @@ def max_of_seed_average(
     for key, col in group_columns(records, by, ("seed", "step", value)).items():
         avg = seed_average(col["seed"], col["step"], col[value])
         total = int(np.unique(col["seed"][np.isfinite(col[value].astype(np.float64))]).size)
-        row: dict[str, Any] = dict(zip(by, key))
+        row: dict[str, Any] = dict(zip(by, key, strict=True))
         ok = np.flatnonzero(avg.n_seeds >= min_seeds)
         if ok.size == 0:
             row.update(max_return=float("nan"), step=None, n_seeds=0, n_seeds_total=total)

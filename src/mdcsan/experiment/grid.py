@@ -85,7 +85,8 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
             if issubclass(ACTORS[actor], SpikingActor):
                 settings = train
                 defaults = default_options(actor)
-                pairs = [(c, n) for c in codings or [defaults["coding"]] for n in neurons or [defaults["neuron"]]]
+                pairs: list[tuple[str | None, str | None]] = [
+                    (c, n) for c in codings or [defaults["coding"]] for n in neurons or [defaults["neuron"]]]
             else:
                 settings = {k: v for k, v in train.items() if k not in SPIKING_SETTINGS}
                 pairs = [(None, None)]

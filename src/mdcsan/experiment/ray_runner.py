@@ -194,9 +194,10 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
         proc = subprocess.Popen([sys.executable, "-c", TRAIN_CHILD, str(os.getpid()), *job.train_args(state.action)],
                                 stderr=subprocess.PIPE, pass_fds=() if lock < 0 else (lock,),
                                 cwd=cwd if os.path.isdir(cwd) else None)
-        assert proc.stderr is not None
+        stderr = proc.stderr
+        assert stderr is not None
         tail: list[str] = []
-        relaying = threading.Thread(target=lambda: tail.append(relay(proc.stderr, sys.stderr)), daemon=True)
+        relaying = threading.Thread(target=lambda: tail.append(relay(stderr, sys.stderr)), daemon=True)
         relaying.start()
         sent = None
         while True:
