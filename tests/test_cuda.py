@@ -24,7 +24,7 @@ from mdcsan.bench import benchmark
 from mdcsan.cli import main
 from mdcsan.config import resolve_config
 from mdcsan.critics import TwinCritic
-from mdcsan.replay import RunningNorm
+from mdcsan.replay import Batch, RunningNorm
 from mdcsan.td3 import TD3, TD3Config
 from mdcsan.train import prepare_run
 
@@ -59,7 +59,7 @@ def batch(device: str, dtype: torch.dtype, seed: int, b: int = 16, obs_dim: int 
     x = {"obs": torch.randn(2, b, obs_dim, generator=g), "next_obs": torch.randn(2, b, obs_dim, generator=g),
          "act": torch.rand(2, b, act_dim, generator=g) * 2 - 1, "rew": torch.randn(2, b, generator=g),
          "term": (torch.rand(2, b, generator=g) < 0.2).float()}
-    return {k: v.to(device, dtype) for k, v in x.items()}
+    return Batch(**{k: v.to(device, dtype) for k, v in x.items()})
 
 
 def three_updates(td3: TD3, device: str, dtype: torch.dtype = torch.float64) -> list[dict[str, torch.Tensor]]:
@@ -126,7 +126,7 @@ def test_compiled_bf16_mixed_update_tracks_the_plain_one_on_cuda():
 
 
 def test_bench_on_cuda():
-    r = benchmark(env="Hopper-v5", actor="dan", seeds=2, steps=20, warmup=100, device="cuda", fused=False,
+    r = benchmark(env="Hopper-v5", actor="dan", seeds=[0, 1], steps=20, warmup=100, device="cuda", fused=False,
                   eval_episodes=1, buffer_size=5000)
     assert r["device"] == "cuda" and r["seed_steps_per_s"] > 0 and r["peak_cuda_mb"] > 0
 

@@ -71,18 +71,6 @@ def test_termination_ends_bootstrapping_truncation_does_not():
     assert torch.equal(expected[0, [0, 2]], x.rew[0, [0, 2]])
 
 
-def test_update_takes_a_mapping_of_the_batch_fields():
-    """A mapping with the :class:`Batch` field names updates exactly as the batch of them."""
-    a, b = build(seeds=(0, 1)), build(seeds=(0, 1))
-    x = batch(2)
-    torch.manual_seed(0)
-    ma = a.update(x)
-    torch.manual_seed(0)
-    mb = b.update(x._asdict())
-    assert all(torch.equal(ma[k], mb[k]) for k in ma)
-    assert all(torch.equal(p, q) for p, q in zip(members(a, [0, 1]), members(b, [0, 1]), strict=True))
-
-
 def test_policy_delay_and_polyak():
     td3 = build(seeds=(0,))
     td3.cfg.policy_delay = 2

@@ -7,7 +7,7 @@ seed's data, and Adam (elementwise) keeps the seeds independent (docs/design.md,
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -197,16 +197,14 @@ class TD3:
         with self.autocast():
             return -self.critic.q1(obs, self.actor(obs)).mean(dim=1)
 
-    def update(self, batch: Batch | Mapping[str, Tensor]) -> dict[str, Tensor]:
+    def update(self, batch: Batch) -> dict[str, Tensor]:
         """One gradient step on a batch per seed (:class:`~mdcsan.replay.Batch`, raw observations
-        ``[E, B, obs_dim]``; a mapping with its field names as keys is taken as the batch of them).
+        ``[E, B, obs_dim]``).
 
         Returns per-seed metrics ``[E]``: ``critic_loss``, ``q_mean``, and on policy-update steps
         ``actor_loss``.
         """
         cfg = self.cfg
-        if not isinstance(batch, Batch):
-            batch = Batch(**batch)
         obs, next_obs = self.norm.normalize(batch.obs), self.norm.normalize(batch.next_obs)
         act = batch.act
         noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
