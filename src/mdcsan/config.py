@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,7 +149,7 @@ class TrainConfig:
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
         for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "precision"):
-            choices = _field(name).metadata["argparse"]["choices"]
+            choices = FIELDS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
                 raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; "
                                 f"choose one of: {', '.join(choices)}")
@@ -194,13 +196,20 @@ class TrainConfig:
 FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 
 
-def _field(name: str) -> dataclasses.Field:
-    return FIELDS[name]
+#: Each setting's type annotation, resolved (e.g. ``int | None``, ``list[int]``).
+HINTS: dict[str, Any] = typing.get_type_hints(TrainConfig)
+
+
+def scalar_type(name: str) -> type:
+    """The type of one value of setting ``name``: ``int`` for ``int | None`` and ``list[int]``."""
+    hint = HINTS[name]
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if args else hint
 
 
 def flag_name(name: str) -> str:
     """The command-line flag of setting ``name``, e.g. ``--total-steps``."""
-    return _field(name).metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
+    return FIELDS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
 
 
 def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
@@ -212,7 +221,7 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
     shown = {f.name: f.default for f in FIELDS.values() if f.default is not dataclasses.MISSING}
     shown.update(defaults or {})
     for name in names or list(FIELDS):
-        meta = _field(name).metadata
+        meta = FIELDS[name].metadata
         options = dict(meta["argparse"])
         flags = options.pop("flags", (flag_name(name),))
         text = (helps or {}).get(name, meta["help"])
@@ -222,9 +231,8 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
         choices = options.pop("choices", None)
         if choices is not None:
             options.setdefault("metavar", "{" + ",".join(choices) + "}")
-        kind = _field(name).type
         if "action" not in options:
-            options["type"] = int if "int" in kind else float if "float" in kind else str
+            options["type"] = scalar_type(name)
         parser.add_argument(*flags, dest=name, help=text, default=argparse.SUPPRESS, **options)
 
 
@@ -239,19 +247,30 @@ def from_record(record: dict[str, Any]) -> TrainConfig:
     return TrainConfig(**{k: v for k, v in record.items() if k in FIELDS})
 
 
-def read_config(run_dir: Path) -> TrainConfig:
-    """The settings stored in a run folder's ``config.json``. Raises :class:`UserError` when the
-    folder holds no run or its config.json is damaged."""
+def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:
+    """Everything a run folder's ``config.json`` holds (the settings, the task's sizes, the actor's
+    options, versions), checked to hold the keys ``required``. Raises :class:`UserError` naming the
+    folder when it holds no run or its config.json is damaged or foreign; every command reads a run
+    folder through this."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
-        raise UserError(f"{run_dir} is not a run folder (no config.json); check the path given")
+        raise UserError(f"{run_dir} is not a run folder (no config.json): pass a folder written by `mdcsan train`")
     try:
         data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise UserError(f"{path} is damaged ({err}); the run cannot be resumed: start it again with --force") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise UserError(f"{path} cannot be read ({err}): restore it from the run, or start the run again with "
+                        "--force") from None
     if not isinstance(data, dict):
-        raise UserError(f"{path} is not an mdcsan run's config.json; start the run again with --force")
-    return from_record(data)
+        raise UserError(f"{path} is not an mdcsan run's config.json (not a JSON object)")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise UserError(f"{path} lacks {', '.join(missing)}: pass a folder written by `mdcsan train`")
+    return data
+
+
+def read_config(run_dir: Path) -> TrainConfig:
+    """The settings stored in a run folder's ``config.json`` (:func:`read_record`)."""
+    return from_record(read_record(run_dir))
 
 
 def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .actors import ACTORS
 from .config import TrainConfig, add_flags, given_settings, resolve_config
 from .errors import UserError
 from .experiment import run_state
@@ -112,7 +113,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--k", type=int, default=1, metavar="K",
                    help="number of k-means clusters (default 1, as in the paper)")
     p.add_argument("--force", action="store_true", default=False, help="delete OUT/run and train again")
-    add_flags(p, list(PRELEARN_FLAGS), defaults={**PRELEARN_DEFAULTS, "actor_lr": 1e-4},
+    add_flags(p, list(PRELEARN_FLAGS), defaults={**PRELEARN_DEFAULTS, "actor_lr": ACTORS["mdc-san"].default_lr},
               helps={"env": "Gymnasium task to pre-learn on (the paper's: Ant)",
                      "eval_every": "steps between evaluations, or --total-steps if smaller",
                      "coding": "input coding of the spiking actor",

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from ..actors import DAN, Actor, PopDAN, SpikingActor, make_actor
+from ..config import read_record
 from ..errors import UserError
 
 #: Energy of one 32-bit floating-point accumulate at 45 nm, in pJ (Horowitz 2014).
@@ -168,20 +169,6 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
     }
 
 
-def _read_config(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise UserError(f"{run_dir} is not a run folder (no config.json): pass a folder written by `mdcsan train`")
-    try:
-        config = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise UserError(f"{path} is not valid JSON ({err}); restore it from the run") from err
-    missing = [k for k in ("actor", "seeds", "obs_dim", "act_dim") if k not in config]
-    if missing:
-        raise UserError(f"{path} lacks {', '.join(missing)}: pass a folder written by `mdcsan train`")
-    return config
-
-
 def _last_rates(path: Path, seeds: Sequence[int]) -> dict[int, tuple[int, dict[str, float]]]:
     """``{seed: (last evaluation step, {layer: rate})}`` from a ``seed,step,layer,rate`` CSV."""
     if not path.is_file():
@@ -213,7 +200,7 @@ def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
     same task sizes, hidden sizes and population sizes. Columns: :data:`TABLE_FIELDS`
     (``*_over_actor``: energy of that MLP divided by the spiking actor's)."""
     run_dir = Path(run_dir)
-    config = _read_config(run_dir)
+    config = read_record(run_dir, ("actor", "seeds", "obs_dim", "act_dim"))
     name, options = config["actor"], dict(config.get("actor_options") or {})
     obs_dim, act_dim = int(config["obs_dim"]), int(config["act_dim"])
     try:

@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, default_options
-from ..config import TrainConfig, with_protocol
+from ..config import TrainConfig, read_record, with_protocol
 from ..errors import UserError
 from . import energy
 from .stats import (
@@ -97,14 +97,9 @@ def load_run(run_dir: Path) -> Run:
     if not run_dir.is_dir():
         raise UserError(f"{run_dir} is not a folder; pass run folders written by `mdcsan train`")
     config_path = run_dir / "config.json"
-    if not config_path.is_file():
-        raise UserError(f"{run_dir} is not a run folder: it has no config.json; pass folders written by `mdcsan train`")
-    try:
-        config = json.loads(config_path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise UserError(f"cannot read {config_path}: {err}") from err
-    if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("env", "actor")):
-        raise UserError(f"{config_path} must be a JSON object with string keys 'env' and 'actor'")
+    config = read_record(run_dir, ("env", "actor"))
+    if not all(isinstance(config[k], str) for k in ("env", "actor")):
+        raise UserError(f"{config_path} must hold strings 'env' and 'actor'")
     options = config.get("actor_options") or {}
     if not isinstance(options, dict):
         raise UserError(f"'actor_options' in {config_path} must be a JSON object")

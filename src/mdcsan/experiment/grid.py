@@ -21,7 +21,7 @@ from typing import Any
 
 from ..actors import ACTORS, SpikingActor, default_options
 from ..coding import CODINGS
-from ..config import FIELDS, SPIKING_SETTINGS, TrainConfig, flag_name, with_protocol
+from ..config import FIELDS, HINTS, SPIKING_SETTINGS, TrainConfig, flag_name, with_protocol
 from ..errors import UserError
 from ..neurons import NEURON_KINDS
 
@@ -207,15 +207,14 @@ def _train_settings(table: Any, label: str) -> dict[str, Any]:
     checked (an int is taken for a float setting)."""
     if not isinstance(table, dict):
         raise UserError(f"{label}: 'train' must be a table of `mdcsan train` settings")
-    hints = typing.get_type_hints(TrainConfig)
     settings = {}
     for key, value in table.items():
         if key in AXIS_SETTINGS:
             raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings and neurons, not in [train]")
-        if key not in hints:
+        if key not in HINTS:
             raise UserError(f"{label}: [train] has an unknown setting '{key}'; the settings are the flags of "
                             "`mdcsan train` with '_' for '-' (see mdcsan train --help)")
-        hint = hints[key]
+        hint = HINTS[key]
         if not _matches(value, hint):
             name = hint.__name__ if isinstance(hint, type) else str(hint)
             raise UserError(f"{label}: [train] {key} = {value!r} is not of type {name}")
