@@ -100,11 +100,12 @@ class Collector:
         firing rate ``fr_output`` (spiking actors)."""
         e, cfg = len(self.envs), self.cfg
         raw = torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)
-        diag = {"obs_clipped": self.norm.clipped_fraction(raw)}
+        seen, clipped = self.norm.normalize_counting_clipped(raw)
+        diag = {"obs_clipped": clipped}
         if step < cfg.start_steps:
             return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, diag
         with torch.no_grad():
-            a, stats = policy(self.norm.normalize(raw).unsqueeze(1))
+            a, stats = policy(seen.unsqueeze(1))
             a = a[:, 0]
             diag["act_saturated"] = (a.abs() > SATURATED).to(torch.float32).mean(dim=1)
             if "output" in stats:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,6 +19,8 @@ from .runs import Policy, load_policy, policy_seeds
 
 #: ``act(obs [E, n, obs_dim], active [E, n]) -> actions [E, n, act_dim]`` in the task's bounds.
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+#: ``act(obs [E, n, obs_dim], active [E, n]) -> (actions [E, n, act_dim], firing rates {layer: [E, n]})``.
+RatedActFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, dict[str, np.ndarray]]]
 
 
 class Evaluator:
@@ -63,6 +66,25 @@ def summarize(result: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Per-group ``return_mean``, ``return_std`` (population std over episodes), ``length_mean``."""
     r = result["returns"]
     return {"return_mean": r.mean(1), "return_std": r.std(1), "length_mean": result["lengths"].mean(1)}
+
+
+def evaluate_with_rates(evaluator: Evaluator, act: RatedActFn) -> dict[str, Any]:
+    """One evaluation (:meth:`Evaluator.run`) of an actor that reports its layers' firing rates as
+    it acts: :func:`summarize`'s per-group figures ``[E]`` and ``rates {layer: [E]}``, each layer's
+    rate averaged over the steps of the episodes still running."""
+    rate_sum: dict[str, np.ndarray] = {}
+    counts = np.zeros(evaluator.n_groups)
+
+    def actions(obs: np.ndarray, active: np.ndarray) -> np.ndarray:
+        a, rates = act(obs, active)
+        w = active.astype(np.float64)
+        for layer, r in rates.items():
+            rate_sum[layer] = rate_sum.get(layer, 0.0) + (r * w).sum(1)
+        counts[:] += w.sum(1)
+        return a
+
+    result = summarize(evaluator.run(actions))
+    return {**result, "rates": {layer: s / np.maximum(counts, 1) for layer, s in rate_sum.items()}}
 
 
 def policies_act(policies: list[Policy]) -> ActFn:

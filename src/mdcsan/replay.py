@@ -109,14 +109,23 @@ class RunningNorm:
         """What the networks see of ``obs [E, ..., obs_dim]``, by the mode."""
         if self.mode == "none":
             return obs.to(torch.float32)
-        z = self.standardize(obs)
-        return z.clamp(-self.clip, self.clip) if self.mode == "clip" else z
+        return self._seen(obs, self.standardize(obs))
 
     def clipped_fraction(self, obs: Tensor) -> Tensor:
         """Per seed, the fraction of components of ``obs [E, ..., obs_dim]`` at least ``clip``
         running standard deviations from the mean (what mode ``clip`` clips), ``[E]``."""
+        return self.normalize_counting_clipped(obs)[1]
+
+    def normalize_counting_clipped(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`normalize` and :meth:`clipped_fraction` of ``obs`` at the cost of one
+        standardisation (acting needs both at every step)."""
         z = self.standardize(obs)
-        return (z.abs() >= self.clip).to(torch.float32).flatten(1).mean(dim=1)
+        return self._seen(obs, z), (z.abs() >= self.clip).to(torch.float32).flatten(1).mean(dim=1)
+
+    def _seen(self, obs: Tensor, z: Tensor) -> Tensor:
+        if self.mode == "none":
+            return obs.to(torch.float32)
+        return z.clamp(-self.clip, self.clip) if self.mode == "clip" else z
 
     def state_dict(self) -> dict[str, Tensor]:
         return {"count": self.count.cpu(), "mean": self.mean.cpu(), "m2": self.m2.cpu()}

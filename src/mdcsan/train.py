@@ -33,7 +33,7 @@ from .collect import Collector, NonFiniteError
 from .config import RESUMABLE_CHANGES, TrainConfig, add_flags, flag_name, given_settings, resolve_config
 from .critics import TwinCritic
 from .errors import UserError
-from .evaluate import Evaluator, summarize
+from .evaluate import Evaluator, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
@@ -141,27 +141,20 @@ class Trainer:
     def evaluate(self) -> dict[str, Any]:
         """Evaluate every seed without noise: per-seed ``return_mean``, ``return_std``,
         ``length_mean`` ``[E]`` and per-layer firing rates ``rates {layer: [E]}``."""
-        rate_sum: dict[str, np.ndarray] = {}
-        counts = np.zeros(len(self.cfg.seeds))
-        check = self.collect.check_finite
+        check, seeds, where = self.collect.check_finite, self.cfg.seeds, " in an evaluation episode"
 
-        def act(obs: np.ndarray, active: np.ndarray) -> np.ndarray:
-            check(np.where(active[..., None], obs, 0.0), np.zeros(len(obs)), self.step, self.cfg.seeds,
-                  " in an evaluation episode")
+        def act(obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+            check(np.where(active[..., None], obs, 0.0), np.zeros(len(obs)), self.step, seeds, where)
             with torch.no_grad():
                 a, stats = self.policy(self.norm.normalize(torch.as_tensor(obs, dtype=torch.float32,
                                                                            device=self.device)))
-            w = active.astype(np.float64)
-            for layer, r in stats.items():
-                rate_sum[layer] = rate_sum.get(layer, 0.0) + (r.cpu().numpy() * w).sum(1)
-            counts[:] += w.sum(1)
-            return self.collect.spec.to_env_action(a.cpu().numpy())
+            return self.collect.spec.to_env_action(a.cpu().numpy()), {k: r.cpu().numpy() for k, r in stats.items()}
 
         self.actor.eval()
-        result = summarize(self.evaluator.run(act))
+        result = evaluate_with_rates(self.evaluator, act)
         self.actor.train()
-        check(np.zeros((len(counts), 1)), result["return_mean"], self.step, self.cfg.seeds, " in an evaluation episode")
-        return {**result, "rates": {layer: s / np.maximum(counts, 1) for layer, s in rate_sum.items()}}
+        check(np.zeros((len(seeds), 1)), result["return_mean"], self.step, seeds, where)
+        return result
 
     def record_evaluation(self, result: dict[str, Any]) -> None:
         """Log an evaluation and write every seed's policy file."""
