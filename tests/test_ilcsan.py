@@ -1,7 +1,7 @@
-"""ILC-SAN (the reference: ``shared/reference/ilc-san.md``, "spec"): the intra-layer term by hand,
-the readouts, the parameter count, the ablations' gradients and optimiser steps, the seed axis,
-the fast (hand-derived, and compiled) chain against the plain step-by-step loop, energy, and the
-training flags."""
+"""ILC-SAN (described in docs/design.md, 'ILC-SAN'): the intra-layer term by hand, the readouts,
+the parameter count, the ablations' gradients and optimiser steps, the seed axis, the fast
+(hand-derived, and compiled) chain against the plain step-by-step loop, energy, and the training
+flags."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from mdcsan.critics import TwinCritic
 from mdcsan.ensemble import seed_generators
 from mdcsan.errors import UserError
 from mdcsan.neurons import DN, LIF, LearnableDN, recurrent_input, run_layer, run_layer_fast
-from mdcsan.replay import RunningNorm
+from mdcsan.replay import Batch, RunningNorm
 from mdcsan.td3 import TD3, TD3Config
 
 OBS, ACT = 5, 2
@@ -105,7 +105,8 @@ def test_recurrent_input_is_block_diagonal():
 
 # ----- parameters ---------------------------------------------------------------------------------
 def test_parameter_count_halfcheetah_is_the_specs():
-    """Spec section 3: mu, sigma 340; L1 43,776; L2 65,792; output 15,420; intra 660; decoder 66."""
+    """mu, sigma 340; L1 43,776; L2 65,792; output 15,420; intra 660; decoder 66 (docs/design.md,
+    'ILC-SAN: parameter counts')."""
     actor = make_actor("ilc-san", 17, 6)
     assert n_params(actor) == 126_054
     assert actor.intra.weight.shape == (1, 6, 10, 10) and actor.intra.bias.shape == (1, 1, 60)
@@ -195,10 +196,11 @@ def test_gradients_reach_every_parameter(connections, neuron):
 
 @pytest.mark.parametrize("connections", [c for c in CONNECTIONS if c != "none"])
 def test_each_ablation_trains_its_weights(connections):
-    """The trap of spec 8.1: the original re-creates the masked weights of no-self and lateral as
-    new parameters on every pass, so its optimiser never updates them. Here the optimiser holds the
-    actor's parameters after forward passes, and an Adam step moves every intra-layer weight that
-    received a gradient, in every seed (the masked diagonal gets none and stays zero)."""
+    """The trap of no-self and lateral (docs/design.md, 'ILC-SAN: intra-layer connections'): the
+    original re-creates their masked weights as new parameters on every pass, so its optimiser
+    never updates them. Here the optimiser holds the actor's parameters after forward passes, and
+    an Adam step moves every intra-layer weight that received a gradient, in every seed (the masked
+    diagonal gets none and stays zero)."""
     torch.manual_seed(1)
     actor = make_actor("ilc-san", OBS, ACT, seeds=(0, 1), connections=connections, **SMALL)
     opt = torch.optim.Adam(actor.parameters(), lr=1e-2)
@@ -305,11 +307,11 @@ def test_compiled_update_equals_plain():
         torch.manual_seed(0)
         g = torch.Generator().manual_seed(1)
         for _ in range(2):
-            td3.update({"obs": torch.randn(2, 16, OBS, generator=g, dtype=torch.float64) * 2,
-                        "next_obs": torch.randn(2, 16, OBS, generator=g, dtype=torch.float64) * 2,
-                        "act": torch.rand(2, 16, ACT, generator=g, dtype=torch.float64) * 2 - 1,
-                        "rew": torch.randn(2, 16, generator=g, dtype=torch.float64),
-                        "term": torch.zeros(2, 16, dtype=torch.float64)})
+            td3.update(Batch(obs=torch.randn(2, 16, OBS, generator=g, dtype=torch.float64) * 2,
+                             next_obs=torch.randn(2, 16, OBS, generator=g, dtype=torch.float64) * 2,
+                             act=torch.rand(2, 16, ACT, generator=g, dtype=torch.float64) * 2 - 1,
+                             rew=torch.randn(2, 16, generator=g, dtype=torch.float64),
+                             term=torch.zeros(2, 16, dtype=torch.float64)))
         runs.append(td3)
     plain, comp = runs
     start = make_actor("ilc-san", OBS, ACT, seeds=seeds, **options).double()

@@ -464,7 +464,7 @@ def mdcsan_voltages(actor, spikes: torch.Tensor) -> torch.Tensor:
 @pytest.mark.parametrize("decay", [1.0, 0.8, 0.0])
 def test_integrator_forward_euler_is_our_readout(decay):
     """NIR's I / LI equation stepped by forward Euler at dt is mdcsan's integrator
-    ``u_t = decay u_(t-1) + I_t`` (spec 1.4)."""
+    ``u_t = decay u_(t-1) + I_t`` (docs/design.md, 'ILC-SAN: non-spiking readout')."""
     dt = 1e-3
     node = integrator_node(decay, 4, dt)
     assert type(node) is (nir.I if decay == 1.0 else nir.LI)

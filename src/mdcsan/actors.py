@@ -116,12 +116,12 @@ class PopDAN(Actor):
         return self.act_limit * torch.tanh(self.decoder(self.mlp(self.encoder(obs)))), {}
 
 
-#: ILC-SAN's intra-layer connections of the output populations and its ablations (spec 1.3,
-#: popsan.py:228-257): name -> (weights, bias). Weights: ``full``, a J x J matrix per population
-#: (self and lateral connections); ``lateral``, the same with its diagonal fixed at zero by a mask;
-#: ``self``, one weight per neuron on its own previous spike; ``None``. Bias: the initialisation
-#: of the per-neuron bias beta, ``uniform`` (Conv1d's U(-1/sqrt(J), 1/sqrt(J))) or ``normal``
-#: (N(0, 1), as the original's vector ablations); ``None``.
+#: ILC-SAN's intra-layer connections of the output populations and its ablations (docs/design.md,
+#: 'ILC-SAN: intra-layer connections'; popsan.py:228-257): name -> (weights, bias). Weights:
+#: ``full``, a J x J matrix per population (self and lateral connections); ``lateral``, the same
+#: with its diagonal fixed at zero by a mask; ``self``, one weight per neuron on its own previous
+#: spike; ``None``. Bias: the initialisation of the per-neuron bias beta, ``uniform`` (Conv1d's
+#: U(-1/sqrt(J), 1/sqrt(J))) or ``normal`` (N(0, 1), as the original's vector ablations); ``None``.
 CONNECTIONS: dict[str, tuple[str | None, str | None]] = {
     "none": (None, None),
     "intra": ("full", "uniform"),
@@ -135,7 +135,8 @@ CONNECTIONS: dict[str, tuple[str | None, str | None]] = {
 
 
 class IntraLayer(nn.Module):
-    """Intra-layer connections of M output populations of J neurons (ILC-SAN, spec 1.3): the term
+    """Intra-layer connections of M output populations of J neurons (ILC-SAN; docs/design.md,
+    'ILC-SAN: intra-layer connections'): the term
 
         ``J_t = blockdiag(W) O_{t-1} + beta``,   ``O_0 = 0``,
 
@@ -150,7 +151,7 @@ class IntraLayer(nn.Module):
     (a non-persistent buffer), applied at initialisation and in every pass, so the diagonal's
     gradient is zero and the off-diagonal weights train. (The original code re-creates the masked
     weight as a new parameter on every pass, which its optimiser never sees, so its ``no-self``
-    and ``lateral`` weights never train: spec section 8.1.)
+    and ``lateral`` weights never train: docs/design.md, 'ILC-SAN: intra-layer connections'.)
     """
 
     mask: Tensor | None  # a buffer
@@ -352,8 +353,8 @@ class SpikingActor(Actor):
         """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``:
         ``rate``, the group decoder of the firing rates; otherwise the group decoder of each
         step's spikes, ``I_t = D_m . O_t,m + d_m``, integrated by non-spiking neurons whose voltage
-        statistic is read (spec 1.4). With ``readout_decay`` 1 and ``last`` this is exactly T
-        times ``rate``'s value, computed from spike counts."""
+        statistic is read (docs/design.md, 'ILC-SAN: non-spiking readout'). With ``readout_decay``
+        1 and ``last`` this is exactly T times ``rate``'s value, computed from spike counts."""
         if self.readout == "rate":
             return self.decoder(spikes.mean(dim=1))  # firing rate over T: [E, B, M * J_out]
         e, t, b, n = spikes.shape
@@ -361,9 +362,10 @@ class SpikingActor(Actor):
         return voltage_readout(integrator_voltages(currents, self.readout_decay), self.readout)
 
     def forward_stepwise(self, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Algorithm 1 literally (and spec section 9 for ILC-SAN): for each timestep, for each
-        layer, ``W O + b`` (the output layer plus ``J_t`` of its own spikes of step t-1) then the
-        neuron step; the integrator neurons' ``u = decay u + D . O + d`` after each step. The plain
+        """Algorithm 1 literally (for ILC-SAN, docs/design.md,
+        'ILC-SAN: order of operations in a timestep'): for each timestep, for each layer,
+        ``W O + b`` (the output layer plus ``J_t`` of its own spikes of step t-1) then the neuron
+        step; the integrator neurons' ``u = decay u + D . O + d`` after each step. The plain
         reference that :meth:`forward` is tested equal to."""
         self.check_obs(obs)
         inputs = self.input_spikes(self.stimulation(obs), generator)
@@ -409,7 +411,7 @@ class LIFSAN(SpikingActor):
 
 
 class ILCSAN(SpikingActor):
-    """ILC-SAN (Chen et al., IEEE TNNLS 2024; spec sections 1 and 9): the spiking actor with its
+    """ILC-SAN (Chen et al., IEEE TNNLS 2024; docs/design.md, 'ILC-SAN'): the spiking actor with its
     defaults, ``pop-det`` coding with threshold 0.999, LIF neurons, intra-layer connections in the
     output populations (``connections="intra"``, :class:`IntraLayer`) and the last voltage of
     non-spiking integrator neurons as the pre-tanh action (``readout="last"``). Every other option
@@ -419,8 +421,8 @@ class ILCSAN(SpikingActor):
 
     The encoder's spikes pass gradients straight through, ``dI_t/dA = 1`` at every step. The
     original, whose pseudo-neurons' reset is not detached, gives ``1 + 0.001 (1 + ... + 0.001^(t-2))``
-    at step t, within 0.1% of it (spec 1.1); the SpikingJelly port detaches the reset (spec 10),
-    which with the same straight-through spike would give ``t``.
+    at step t, within 0.1% of it; the SpikingJelly port detaches the reset, which with the same
+    straight-through spike would give ``t`` (docs/design.md, 'ILC-SAN: encoder').
 
     With ``pop-det`` coding no layer multiplies a float by a weight at inference: every layer,
     the intra-layer term and the readout are driven by spikes; the encoder's Gaussians are the only

@@ -19,9 +19,10 @@ CODINGS = ("pop", "pop-det", "pop-uni", "pop-poi", "poi")
 #: How the output populations' spikes become the pre-tanh action: ``rate``, the group decoder of
 #: the firing rates over T (PopSAN, MDC-SAN; ILC-SAN's ``fr-mlp``); or the membrane voltage of one
 #: non-spiking integrator neuron per action dimension fed by the group decoder of each step's spikes
-#: (ILC-SAN, spec 1.4): ``last`` (``last-mem``, its voltage after step T), ``mean`` (``mean-mem``,
-#: its mean over the T steps), ``signed-max`` (ILC-SAN's ``max-mem``, SpikingJelly's
-#: ``max-abs-mem``: the voltage of largest magnitude over the T steps, with its sign).
+#: (ILC-SAN; docs/design.md, 'ILC-SAN: non-spiking readout'): ``last`` (``last-mem``, its voltage
+#: after step T), ``mean`` (``mean-mem``, its mean over the T steps), ``signed-max`` (ILC-SAN's
+#: ``max-mem``, SpikingJelly's ``max-abs-mem``: the voltage of largest magnitude over the T steps,
+#: with its sign).
 READOUTS = ("rate", "last", "mean", "signed-max")
 
 
@@ -132,10 +133,10 @@ class GroupDecoder(nn.Module):
 
 
 def integrator_voltages(currents: Tensor, decay: float = 1.0) -> Tensor:
-    """Membrane voltages of non-spiking integrator neurons (spec 1.4): ``u_0 = 0``,
-    ``u_t = decay * u_{t-1} + I_t``, no threshold, no reset. ``currents`` ``I`` ``[E, T, B, M]``
-    -> ``u`` ``[E, T, B, M]``. ``decay`` 1 (ILC-SAN's default ``v_decay``) is a pure integrator,
-    ``u_t = I_1 + ... + I_t``."""
+    """Membrane voltages of non-spiking integrator neurons (docs/design.md, 'ILC-SAN: non-spiking
+    readout'): ``u_0 = 0``, ``u_t = decay * u_{t-1} + I_t``, no threshold, no reset. ``currents``
+    ``I`` ``[E, T, B, M]`` -> ``u`` ``[E, T, B, M]``. ``decay`` 1 (ILC-SAN's default ``v_decay``)
+    is a pure integrator, ``u_t = I_1 + ... + I_t``."""
     if decay == 1.0:
         return torch.cumsum(currents, dim=1)
     u, out = torch.zeros_like(currents[:, 0]), []
@@ -147,9 +148,9 @@ def integrator_voltages(currents: Tensor, decay: float = 1.0) -> Tensor:
 
 def voltage_readout(u: Tensor, readout: str) -> Tensor:
     """The statistic of the integrator voltages ``u`` ``[E, T, B, M]`` that a voltage readout
-    (:data:`READOUTS`, spec 1.4) takes as the pre-tanh action ``[E, B, M]``: ``last`` ``u_T``,
-    ``mean`` the mean over t, ``signed-max`` the ``u_t`` of largest ``|u_t|`` (the first such t),
-    sign kept; its gradient reaches that step only."""
+    (:data:`READOUTS`; docs/design.md, 'ILC-SAN: non-spiking readout') takes as the pre-tanh
+    action ``[E, B, M]``: ``last`` ``u_T``, ``mean`` the mean over t, ``signed-max`` the ``u_t``
+    of largest ``|u_t|`` (the first such t), sign kept; its gradient reaches that step only."""
     if readout == "last":
         return u[:, -1]
     if readout == "mean":

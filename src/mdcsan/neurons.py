@@ -225,7 +225,8 @@ NEURON_KINDS: tuple[str, ...] = tuple(NEURONS)
 
 def recurrent_input(spikes: Tensor, weight: Tensor) -> Tensor:
     """The intra-layer term of block-diagonal recurrent weights on a layer's spikes: populations of
-    J neurons, each connected only within itself (ILC-SAN's intra-layer connections, spec 1.3).
+    J neurons, each connected only within itself (ILC-SAN's intra-layer connections; docs/design.md,
+    'ILC-SAN: intra-layer connections').
 
     ``spikes [E, B, n]`` with ``n = G * J`` (neuron ``g * J + k`` is neuron k of population g),
     ``weight [E, G, J, J]`` with ``weight[e, g, j, k]`` the connection from neuron k to neuron j

@@ -10,9 +10,10 @@ What goes on the chip and what stays on the host (one seed's policy, E = 1):
   The graph takes one input vector ``[K]`` per timestep (K = N * J encoder outputs) and emits the
   output population's spikes ``[M * J_out]`` per timestep (with a voltage readout: the integrators'
   voltages ``[M]``, below); it is run for T timesteps from zero state.
-* **On-chip, the intra-layer term** of ILC-SAN's output populations (spec 1.3; any spiking actor
-  with ``connections`` other than ``none``), ``J_t = blockdiag(W) O_{t-1} + beta`` with ``O_0 = 0``,
-  added to the output layer's synaptic input at every step t = 1..T:
+* **On-chip, the intra-layer term** of ILC-SAN's output populations (docs/design.md,
+  'ILC-SAN: intra-layer connections'; any spiking actor with ``connections`` other than ``none``),
+  ``J_t = blockdiag(W) O_{t-1} + beta`` with ``O_0 = 0``, added to the output layer's synaptic
+  input at every step t = 1..T:
 
   - ``W`` (masked as the actor uses it: the diagonal zeroed for ``no-self`` / ``lateral``, a
     diagonal for ``self`` / ``no-lateral``, :meth:`~mdcsan.actors.IntraLayer.matrix`) is the
@@ -26,15 +27,17 @@ What goes on the chip and what stays on the host (one seed's policy, E = 1):
     interpreter does exactly this (it keeps ``rec_out``'s output of the previous step, zeros at
     the start), as does the reference interpreter of ``tests/test_nir.py``. No ``nir.Delay`` node
     is added: it would delay by one step more in such simulators.
-  - ``beta``, the same at every step t = 1..T, step 1 included (spec 8.3), is folded into
-    ``fc_out``'s bias (``b_out + beta``, float32). A bias on ``rec_out`` instead would be lost at
-    step 1 in simulators that feed a cycle zeros before its first evaluation (nirtorch does).
+  - ``beta``, the same at every step t = 1..T, step 1 included (docs/design.md,
+    'ILC-SAN: intra-layer connections'), is folded into ``fc_out``'s bias (``b_out + beta``,
+    float32). A bias on ``rec_out`` instead would be lost at step 1 in simulators that feed a
+    cycle zeros before its first evaluation (nirtorch does).
   - Kinds without weights (``bias``) have no cycle; kinds without beta (``no-bias``, ``lateral``,
     ``self``) leave ``fc_out``'s bias as it is.
-* **On-chip, a voltage readout** (``readout`` ``last``, ``mean`` or ``signed-max``, spec 1.4): the
-  group decoder of each step's spikes ``I_t,m = D_m . O_t,m + d_m`` as ``nir.Affine`` ``fc_readout``
-  (weight ``[M, M J_out]``, block-structured: row m holds ``D_m`` in columns ``m J .. m J + J - 1``,
-  bias ``d`` ``[M]``), then the M non-spiking integrators ``u_t = lambda u_{t-1} + I_t``, ``u_0 = 0``
+* **On-chip, a voltage readout** (``readout`` ``last``, ``mean`` or ``signed-max``;
+  docs/design.md, 'ILC-SAN: non-spiking readout'): the group decoder of each step's spikes
+  ``I_t,m = D_m . O_t,m + d_m`` as ``nir.Affine`` ``fc_readout`` (weight ``[M, M J_out]``,
+  block-structured: row m holds ``D_m`` in columns ``m J .. m J + J - 1``, bias ``d`` ``[M]``),
+  then the M non-spiking integrators ``u_t = lambda u_{t-1} + I_t``, ``u_0 = 0``
   (``readout_decay`` lambda) as node ``readout``: ``nir.I`` (``dv/dt = r I``) with ``r = 1 / dt``
   for lambda = 1 (ILC-SAN's default), else ``nir.LI`` (``tau dv/dt = (v_leak - v) + r I``) with
   ``tau = dt / (1 - lambda)``, ``r = tau / dt``, ``v_leak = 0``; the forward-Euler step at ``dt``
@@ -82,7 +85,8 @@ exactly mdcsan's spikes (``tests/test_nir.py``). The discrete constants are in t
 
 The intra-layer term enters ``lif_out`` through the same input ``S`` as ``fc_out`` (a node sums its
 edges), so the input gain ``(dt/tau_syn) w_in = 1`` passes ``W O_{t-1}`` into the current unscaled:
-``C_t = d_c C_{t-1} + W_out O2_t + b_out + beta + W O_{t-1}``, spec 1.3 and 9.
+``C_t = d_c C_{t-1} + W_out O2_t + b_out + beta + W O_{t-1}`` (docs/design.md,
+'ILC-SAN: intra-layer connections' and 'ILC-SAN: order of operations in a timestep').
 
 What was checked (``tests/test_nir.py``): the feed-forward files in snnTorch's own importer, spike
 for spike. snnTorch 1.0.0's ``import_from_nir`` reads neither the integrator nodes (no mapping for
@@ -215,11 +219,11 @@ def _as_array(x: Any, dtype=np.float32) -> np.ndarray:
 
 def intra_layer_terms(actor: SpikingActor) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The intra-layer term ``J_t = blockdiag(W) O_{t-1} + beta`` of a one-seed actor's output
-    layer (spec 1.3) as the export writes it: the effective block-diagonal weights ``[n, n]``
-    (float32, n = M * J_out, NIR's ``[out, in]``: ``[m J + j, m J + k]`` from neuron k to neuron j
-    of population m; masks applied, :meth:`~mdcsan.actors.IntraLayer.matrix`) and beta ``[n]``
-    (float32); either is ``None`` where the actor's :data:`~mdcsan.actors.CONNECTIONS` kind has
-    none (both for ``none``)."""
+    layer (docs/design.md, 'ILC-SAN: intra-layer connections') as the export writes it: the
+    effective block-diagonal weights ``[n, n]`` (float32, n = M * J_out, NIR's ``[out, in]``:
+    ``[m J + j, m J + k]`` from neuron k to neuron j of population m; masks applied,
+    :meth:`~mdcsan.actors.IntraLayer.matrix`) and beta ``[n]`` (float32); either is ``None`` where
+    the actor's :data:`~mdcsan.actors.CONNECTIONS` kind has none (both for ``none``)."""
     intra = actor.intra
     if intra is None:
         return None, None
@@ -231,9 +235,9 @@ def intra_layer_terms(actor: SpikingActor) -> tuple[np.ndarray | None, np.ndarra
 
 
 def decoder_matrix(actor: SpikingActor) -> tuple[np.ndarray, np.ndarray]:
-    """The group decoder ``I_m = D_m . O_m + d_m`` (spec 1.4) as one affine map on all output
-    spikes: weight ``[M, M * J_out]`` (row m holds ``D_m`` in columns ``m J .. m J + J - 1``, zeros
-    elsewhere) and bias ``[M]``, float32."""
+    """The group decoder ``I_m = D_m . O_m + d_m`` (docs/design.md, 'ILC-SAN: non-spiking
+    readout') as one affine map on all output spikes: weight ``[M, M * J_out]`` (row m holds
+    ``D_m`` in columns ``m J .. m J + J - 1``, zeros elsewhere) and bias ``[M]``, float32."""
     d = _as_array(actor.decoder.weight[0])  # [M, J]
     m, j = d.shape
     w = np.zeros((m, m * j), dtype=np.float32)
@@ -243,11 +247,12 @@ def decoder_matrix(actor: SpikingActor) -> tuple[np.ndarray, np.ndarray]:
 
 
 def integrator_node(decay: float, size: int, dt: float = DEFAULT_DT) -> nir.I | nir.LI:
-    """The NIR node of ``size`` non-spiking integrators ``u_t = decay u_{t-1} + I_t`` (spec 1.4)
-    whose forward-Euler step at ``dt`` is that update exactly: ``nir.I`` (``dv/dt = r I``) with
-    ``r = 1 / dt`` for ``decay`` 1, else ``nir.LI`` (``tau dv/dt = (v_leak - v) + r I``) with
-    ``tau = dt / (1 - decay)``, ``r = tau / dt``, ``v_leak = 0``; every parameter ``[size]``
-    (float64). ``decay`` must be in [0, 1] (:func:`check_exportable`)."""
+    """The NIR node of ``size`` non-spiking integrators ``u_t = decay u_{t-1} + I_t``
+    (docs/design.md, 'ILC-SAN: non-spiking readout') whose forward-Euler step at ``dt`` is that
+    update exactly: ``nir.I`` (``dv/dt = r I``) with ``r = 1 / dt`` for ``decay`` 1, else
+    ``nir.LI`` (``tau dv/dt = (v_leak - v) + r I``) with ``tau = dt / (1 - decay)``,
+    ``r = tau / dt``, ``v_leak = 0``; every parameter ``[size]`` (float64). ``decay`` must be in
+    [0, 1] (:func:`check_exportable`)."""
     nir = _import_nir()
     if not 0.0 <= decay <= 1.0:
         raise ValueError(f"an integrator decay must be in [0, 1], got {decay}")
@@ -302,7 +307,7 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
         w = _as_array(layer.weight[0]).T.copy()  # type: ignore[index]  # [in, out] -> NIR's [out, in]
         b = _as_array(layer.bias[0, 0])  # type: ignore[index]  # nn.Module attribute
         if tag == "out" and beta is not None:
-            b = b + beta  # J_t's beta joins the input of every step t = 1..T (spec 1.3, 8.3)
+            b = b + beta  # J_t's beta, at every step t = 1..T (docs/design.md, 'ILC-SAN: intra-layer connections')
         nodes[f"fc_{tag}"] = nir.Affine(weight=w, bias=b)
         nodes[f"lif_{tag}"] = lif_to_cubalif(neuron, layer.out_features, dt)  # type: ignore[arg-type]  # LIF, int
         edges += [(prev, f"fc_{tag}"), (f"fc_{tag}", f"lif_{tag}")]
@@ -312,7 +317,7 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
         edges += [("lif_out", "rec_out"), ("rec_out", "lif_out")]
     if actor.readout == "rate":
         out_size = actor.layers[-1].out_features
-    else:  # spec 1.4: I_t = D O_t + d into integrators u_t = decay u_{t-1} + I_t
+    else:  # I_t = D O_t + d into integrators u_t = decay u_{t-1} + I_t (docs/design.md, 'ILC-SAN: non-spiking readout')
         dw, db = decoder_matrix(actor)
         nodes["fc_readout"] = nir.Affine(weight=dw, bias=db)
         nodes["readout"] = integrator_node(actor.readout_decay, actor.act_dim, dt)
@@ -367,7 +372,8 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
 
 
 def _connections_formula(weights: bool, bias: bool) -> str:
-    """How the graph holds the intra-layer term ``J_t`` (metadata ``connections.formula``, spec 1.3)."""
+    """How the graph holds the intra-layer term ``J_t`` (metadata ``connections.formula``;
+    docs/design.md, 'ILC-SAN: intra-layer connections')."""
     if not (weights or bias):
         return "none: J_t = 0"
     term = " + ".join((["W O_out_(t-1)"] if weights else []) + (["beta"] if bias else []))
@@ -400,7 +406,8 @@ def _description(actor: SpikingActor) -> str:
 def _decoder_metadata(policy: Policy, actor: SpikingActor) -> dict[str, Any]:
     """The host's last step (metadata ``host.decoder``): the group decoder of the firing rates for
     ``rate``; for a voltage readout (whose decoder and integrators are graph nodes) the statistic of
-    the output voltages over the T steps (spec 1.4). Then ``act_limit * tanh`` and the bounds."""
+    the output voltages over the T steps (docs/design.md, 'ILC-SAN: non-spiking readout'). Then
+    ``act_limit * tanh`` and the bounds."""
     bounds = "action = act_low + (a / act_limit + 1) / 2 (act_high - act_low)"
     common = {"readout": actor.readout, "act_limit": float(actor.act_limit),
               "act_low": np.asarray(policy.act_low, np.float64), "act_high": np.asarray(policy.act_high, np.float64)}
@@ -554,7 +561,8 @@ class NIRHost:
         """The graph's output at every step -> actions ``[B, M]`` in the task's bounds: for ``rate``
         the output layer's spikes ``[T, B, M * J_out]`` (their rates into the group decoder); for a
         voltage readout the integrators' voltages ``[T, B, M]``, whose statistic over the T steps
-        (:func:`~mdcsan.coding.voltage_readout`, spec 1.4) is the pre-tanh action."""
+        (:func:`~mdcsan.coding.voltage_readout`; docs/design.md, 'ILC-SAN: non-spiking readout')
+        is the pre-tanh action."""
         out = torch.as_tensor(np.asarray(output, np.float32))
         if self.readout == "rate":
             fr = out.mean(dim=0)  # [B, M * J_out]
@@ -571,8 +579,9 @@ def reference_spikes(actor: SpikingActor, obs: Tensor, generator: torch.Generato
                      ) -> tuple[Tensor, Tensor]:
     """mdcsan's own forward pass of a one-seed spiking actor on normalised observations ``obs``
     ``[B, N]``, layer by layer as :meth:`SpikingActor.pre_action` (the output layer with its
-    intra-layer term, spec 1.3): the input of every step ``[T, B, K]`` and the output layer's
-    spikes ``[T, B, M * J_out]`` (:meth:`SpikingActor.decode` of them is the pre-tanh action)."""
+    intra-layer term; docs/design.md, 'ILC-SAN: intra-layer connections'): the input of every step
+    ``[T, B, K]`` and the output layer's spikes ``[T, B, M * J_out]`` (:meth:`SpikingActor.decode`
+    of them is the pre-tanh action)."""
     t = actor.timesteps
     with torch.no_grad():
         a = actor.stimulation(obs.unsqueeze(0))  # [1, B, K]
