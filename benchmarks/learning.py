@@ -60,17 +60,19 @@ SUITES = {
     }),
     # the second task of the learning-quality check: the chosen defaults against Stable-Baselines3
     "halfcheetah-200k": Suite("HalfCheetah-v5", 200_000, 5_000, configs={
-        "dan": ["--actor", "dan"],
+        "dan-obs-clip": ["--actor", "dan", "--obs-norm", "clip"],
         "sb3-td3": [],
         "mdc-san": ["--actor", "mdc-san"],
-        "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
+        "dan": ["--actor", "dan"],
     }),
     # PopSAN's actor with our defaults and with PopSAN's training conventions; MDC-SAN beside it
     "popsan-hopper-100k": Suite("Hopper-v5", 100_000, 10_000, configs={
-        "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
+        "lif-san-pop-det-obs-clip": ["--actor", "lif-san", "--coding", "pop-det", "--obs-norm", "clip"],
         "lif-san-pop-det-protocol-popsan": ["--actor", "lif-san", "--coding", "pop-det", "--protocol", "popsan"],
-        "mdc-san": ["--actor", "mdc-san"],
+        "mdc-san-obs-clip": ["--actor", "mdc-san", "--obs-norm", "clip"],
         "mdc-san-protocol-popsan": ["--actor", "mdc-san", "--protocol", "popsan"],
+        "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
+        "mdc-san": ["--actor", "mdc-san"],
     }),
     # the ILC-SAN issue's learning check: the three spiking actors under one protocol
     "ilc-san-hopper-300k": Suite("Hopper-v5", 300_000, 10_000, configs={

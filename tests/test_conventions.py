@@ -93,7 +93,30 @@ def test_resume_refuses_another_normalisation(tmp_path, capsys):
     assert main(["train", "--run-dir", str(run_dir), *SHORT, "--actor", "dan", "--total-steps", "60"]) == 0
     capsys.readouterr()
     assert main(["train", "--resume", str(run_dir), "--obs-norm", "none", "--total-steps", "120"]) == 2
-    assert "--obs-norm (run: 'clip', given: 'none')" in capsys.readouterr().err
+    assert "--obs-norm (run: 'running', given: 'none')" in capsys.readouterr().err
+
+
+def test_a_run_recorded_before_the_normalisation_flag_resumes_with_the_clip_it_had(tmp_path, capsys):
+    """The default became ``running``; a config.json and checkpoint without ``obs_norm`` were written
+    when the only normalisation was the clipped one, and a resume must keep it."""
+    from mdcsan.config import from_record
+
+    assert TrainConfig().obs_norm == "running" and from_record({}).obs_norm == "clip"
+    run_dir = tmp_path / "old"
+    assert main(["train", "--run-dir", str(run_dir), *SHORT, "--actor", "dan", "--obs-norm", "clip",
+                 "--total-steps", "60"]) == 0
+    path = run_dir / "config.json"
+    record = json.loads(path.read_text())
+    del record["obs_norm"]
+    path.write_text(json.dumps(record))
+    checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    for value in checkpoint.values():
+        if isinstance(value, dict):
+            value.pop("obs_norm", None)
+    torch.save(checkpoint, run_dir / "checkpoint.pt")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run_dir), "--total-steps", "120"]) == 0
+    assert json.loads(path.read_text())["obs_norm"] == "clip"
 
 
 @pytest.mark.parametrize("mode", ["running", "none"])

@@ -17,7 +17,7 @@ GOLDEN = Path(__file__).parent / "golden"
 COMMON = ["--env", "Hopper-v5", "--total-steps", "400", "--start-steps", "100", "--eval-every", "200",
           "--eval-episodes", "2", "--batch-size", "32", "--buffer-size", "1000", "--no-progress"]
 RUNS = {
-    "mdc-san": ["--actor", "mdc-san", "--seeds", "0", "1"],
+    "mdc-san": ["--actor", "mdc-san", "--seeds", "0", "1", "--obs-norm", "clip"],
     "dan-popsan": ["--actor", "dan", "--seeds", "3", "--protocol", "popsan", "--update-start", "50",
                    "--update-every", "10", "--norm-every", "20", "--obs-norm", "running", "--log-every", "100"],
 }

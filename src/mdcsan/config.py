@@ -33,6 +33,9 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: Runs at least this long fuse (compile) the neuron timesteps unless told otherwise: the one-off
 #: compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays for itself.
 AUTO_FUSE_STEPS = 100_000
+#: Settings first recorded with a default other than today's: a record without them ran with these.
+#: ``obs_norm`` was ``clip`` before it was a flag.
+RECORD_DEFAULTS: dict[str, Any] = {"obs_norm": "clip"}
 #: ``--protocol`` presets: the conventions of another codebase's training loop, applied beneath the
 #: flags given. ``popsan``: PopSAN's TD3 (and ILC-SAN's): updates from step 1000 in blocks of 50 after
 #: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
@@ -72,9 +75,9 @@ class TrainConfig:
         metavar="N"))
     update_every: int = field(default=1, metadata=flag(
         "every N steps, N gradient updates (1: one update per step; PopSAN: 50)", metavar="N"))
-    obs_norm: str = field(default="clip", metadata=flag(
-        "observations the actor and critics see: clip (running mean and std, clipped to [-3, 3]: PopSAN's), "
-        "running (the same unclipped), none (raw, as Stable-Baselines3)", choices=list(OBS_NORMS)))
+    obs_norm: str = field(default="running", metadata=flag(
+        "observations the actor and critics see: running (running mean and std), clip (the same clipped to "
+        "[-3, 3]: PopSAN's convention), none (raw, as Stable-Baselines3)", choices=list(OBS_NORMS)))
     norm_every: int | None = field(default=None, metadata=flag(
         "observation statistics from each step's pre-step observation, merged every K steps (PopSAN: 50; "
         "default: every observation as it arrives, episodes' final ones included)", metavar="K"))
@@ -243,8 +246,9 @@ def given_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def from_record(record: dict[str, Any]) -> TrainConfig:
     """The settings in a ``config.json`` record (or a checkpoint's); keys that are no setting are
-    ignored, and settings added since the record was written count at their defaults."""
-    return TrainConfig(**{k: v for k, v in record.items() if k in FIELDS})
+    ignored, and settings added since the record was written count at the values such a run had
+    (:data:`RECORD_DEFAULTS`, else the defaults)."""
+    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in record.items() if k in FIELDS}})
 
 
 def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:

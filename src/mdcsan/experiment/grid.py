@@ -164,13 +164,14 @@ def split_seeds(configurations: Sequence[Configuration], per_run: int | None) ->
 
 def train_flags(cfg: TrainConfig) -> list[str]:
     """``mdcsan train`` flags giving ``cfg``: the task, actor, seeds, total steps and device always
-    (a resume must restate the last two), every other setting where it differs from the default."""
-    default = TrainConfig()
+    (a resume must restate the last two), every other setting where it differs from what ``train``
+    would take without its flag: the default, or the value of the ``--protocol`` preset given."""
+    baseline = TrainConfig(**{**with_protocol({"actor": cfg.actor, "protocol": cfg.protocol}), "protocol": None})
     always = ("env", "actor", "seeds", "total_steps", "device")
     flags: list[str] = []
     for name in FIELDS:
         value = getattr(cfg, name)
-        if value is None or (name not in always and value == getattr(default, name)):
+        if value is None or (name not in always and value == getattr(baseline, name)):
             continue
         flag = flag_name(name)
         if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
