@@ -65,8 +65,12 @@ SUITES = {
         "mdc-san": ["--actor", "mdc-san"],
         "dan": ["--actor", "dan"],
     }),
-    # PopSAN's actor with our defaults and with PopSAN's training conventions; MDC-SAN beside it
+    # PopSAN's actor with our defaults and with PopSAN's training conventions; MDC-SAN beside it.
+    # PopSAN's own script codes Hopper and Walker2d with Poisson spikes (pop-poi), HalfCheetah and
+    # Ant deterministically (pop-det): both codings are here
     "popsan-hopper-100k": Suite("Hopper-v5", 100_000, 10_000, configs={
+        "lif-san-pop-poi-protocol-popsan": ["--actor", "lif-san", "--coding", "pop-poi", "--protocol", "popsan"],
+        "lif-san-pop-poi": ["--actor", "lif-san", "--coding", "pop-poi"],
         "lif-san-pop-det-obs-clip": ["--actor", "lif-san", "--coding", "pop-det", "--obs-norm", "clip"],
         "lif-san-pop-det-protocol-popsan": ["--actor", "lif-san", "--coding", "pop-det", "--protocol", "popsan"],
         "mdc-san-obs-clip": ["--actor", "mdc-san", "--obs-norm", "clip"],
