@@ -25,9 +25,9 @@ def test_bench_text(capsys):
 
 
 def test_bench_processes_split_the_seeds(capsys):
-    """--processes runs disjoint blocks of seeds at once; the aggregate counts every timed seed-step
+    """--workers runs disjoint blocks of seeds at once; the aggregate counts every timed seed-step
     over the span of all timed windows, so it is at most the sum of the processes' own rates."""
-    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "2", "--processes", "2",
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "2", "--workers", "2",
                  "--steps", "20", "--warmup", "100", "--no-fused", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     parts = r["per_process"]
@@ -40,5 +40,5 @@ def test_bench_processes_split_the_seeds(capsys):
 
 
 def test_bench_processes_need_a_seed_each(capsys):
-    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--processes", "3"]) != 0
-    assert "--processes must be between 1 and the number of seeds (2)" in capsys.readouterr().err
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--workers", "3"]) != 0
+    assert "--workers must be between 1 and the number of seeds (2)" in capsys.readouterr().err

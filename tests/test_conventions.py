@@ -231,7 +231,8 @@ def test_popsan_protocol_sets_its_conventions_beneath_the_flags_given(tmp_path):
 
 
 def test_grids_take_the_protocol_and_the_conventions():
-    from mdcsan.experiment import expand_grid, train_flags
+    from mdcsan.config import train_flags
+    from mdcsan.experiment import expand_grid
 
     grid = {"description": "x", "tasks": ["Hopper-v5"], "actors": ["dan", "lif-san"], "codings": ["pop-det"],
             "train": {"protocol": "popsan", "obs_norm": "running", "seeds": [0, 1]}}

@@ -11,7 +11,6 @@ import argparse
 import json
 import multiprocessing
 import multiprocessing.synchronize
-import os
 import queue
 import resource
 import tempfile
@@ -23,15 +22,16 @@ from typing import Any
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .config import TrainConfig, add_flags, given_settings
+from .config import LONG_RUN_STEPS, TrainConfig, add_flags, given_settings, machine_settings, seed_blocks
 from .errors import UserError
-from .experiment import seed_blocks
+from .machine import cpu_cores
 from .train import Trainer, prepare_run
 
 #: The seeds ``mdcsan bench`` trains together unless told otherwise.
 DEFAULT_SEEDS = tuple(range(10))
 #: The training settings ``mdcsan bench`` takes, as flags of ``mdcsan train``.
-BENCHED = ("env", "actor", "seeds", "batch_size", "buffer_size", "eval_episodes", "device", "precision", "fused")
+BENCHED = ("env", "actor", "seeds", "batch_size", "buffer_size", "eval_episodes", "device", "precision", "fused",
+           "workers")
 #: Where ``mdcsan bench``'s defaults differ from training's.
 BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
@@ -140,18 +140,18 @@ def _child(kwargs: dict[str, Any], barrier: multiprocessing.synchronize.Barrier,
         results.put(("error", f"{type(exc).__name__}: {exc}"))
 
 
-def benchmark_processes(processes: int, seeds: Sequence[int] = DEFAULT_SEEDS, threads: int | None = None,
-                        **kwargs: Any) -> dict[str, Any]:
+def benchmark_workers(processes: int, seeds: Sequence[int] = DEFAULT_SEEDS, threads: int | None = None,
+                      **kwargs: Any) -> dict[str, Any]:
     """Split ``seeds`` into ``processes`` near-equal blocks and benchmark each block in its own
-    process, all at once, their timed steps started together (as ``mdcsan train`` runs of seeds
-    0-4 and 5-9 side by side would use two cores). Aggregate throughput = all timed seed-steps over
-    the span from the first process's start to the last one's end.
+    process, all at once, their timed steps started together (as ``mdcsan train --workers`` runs
+    them). Aggregate throughput = all timed seed-steps over the span from the first process's
+    start to the last one's end.
 
     ``kwargs`` are :func:`benchmark`'s; ``threads`` defaults to the cores divided among the processes.
     """
     if processes < 1 or processes > len(seeds):
-        raise UserError(f"--processes must be between 1 and the number of seeds ({len(seeds)}), got {processes}")
-    threads = threads or max(1, (os.cpu_count() or 1) // processes)
+        raise UserError(f"--workers must be between 1 and the number of seeds ({len(seeds)}), got {processes}")
+    threads = threads or max(1, cpu_cores() // processes)
     ctx = multiprocessing.get_context("spawn")
     barrier, results = ctx.Barrier(processes), ctx.Queue()
     children = [ctx.Process(target=_child, args=(dict(kwargs, seeds=block, threads=threads), barrier, results))
@@ -168,7 +168,7 @@ def benchmark_processes(processes: int, seeds: Sequence[int] = DEFAULT_SEEDS, th
                 for c in children:
                     c.terminate()
                 raise UserError(f"a benchmark process died (exit status {dead[0]}) before reporting; "
-                                "run with --processes 1 to see its error") from None
+                                "run with --workers 1 to see its error") from None
     for c in children:
         c.join()
     errors = [msg for kind, msg in outcomes if kind == "error"]
@@ -218,29 +218,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "peak memory and achieved GFLOP/s of the update.")
     add_flags(p, list(BENCHED), defaults=BENCH_DEFAULTS,
               helps={"seeds": "seeds trained together",
-                     "fused": "compile the TD3 update and the spiking neurons' timesteps, as training runs of at "
-                     "least 100k steps do",
+                     "fused": f"compile the TD3 update and the spiking neurons' timesteps, as training runs of at "
+                     f"least {LONG_RUN_STEPS} steps do",
+                     "precision": f"fp32 or bf16-mixed (default: what a training run of {LONG_RUN_STEPS} steps "
+                     "takes on this machine)",
+                     "workers": f"split the seeds among N processes run at once and report their aggregate "
+                     f"(default: what a training run of {LONG_RUN_STEPS} steps takes on this machine)",
                      "eval_episodes": "episodes of the timed evaluation"})
     p.add_argument("--steps", type=int, default=3000, help="measured steps (default 3000)")
     p.add_argument("--warmup", type=int, default=300, help="random steps before the measured ones (default 300)")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads per process (default: torch's choice; with --processes, the cores "
-                   "divided among them)")
-    p.add_argument("--processes", type=int, default=1,
-                   help="split the seeds among this many training processes run at once (as `mdcsan train "
-                   "--seeds 0 1 2 3 4` beside `--seeds 5 6 7 8 9`); reports their aggregate (default 1)")
+                   help="torch CPU threads per process (default: the cores divided among the workers)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """``mdcsan bench``: print the figures of :func:`benchmark` (or :func:`benchmark_processes`)."""
+    """``mdcsan bench``: print the figures of :func:`benchmark` (or :func:`benchmark_workers`)."""
     defaults = TrainConfig()
     kwargs = {**{k: getattr(defaults, k) for k in BENCHED}, **BENCH_DEFAULTS, **given_settings(args)}
-    kwargs.update(steps=args.steps, warmup=args.warmup)
-    if args.processes == 1:
+    # what a long training run with these settings would take on this machine
+    layout, notes = machine_settings(TrainConfig(**{k: kwargs[k] for k in ("env", "actor", "seeds", "device",
+                                                                            "precision", "workers")},
+                                                 total_steps=LONG_RUN_STEPS))
+    workers = layout.workers or 1
+    kwargs.update(steps=args.steps, warmup=args.warmup, precision=layout.precision)
+    del kwargs["workers"]
+    if not args.json:
+        for note in notes:
+            print(note)
+    if workers == 1:
         result = benchmark(threads=args.threads, **kwargs)
     else:
-        result = benchmark_processes(args.processes, threads=args.threads, **kwargs)
+        result = benchmark_workers(workers, threads=args.threads, **kwargs)
     print(json.dumps(result) if args.json else format_result(result))
     return 0

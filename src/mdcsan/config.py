@@ -24,18 +24,24 @@ import torch
 from .actors import ACTORS, CONNECTIONS, SpikingActor
 from .coding import CODINGS, READOUTS
 from .errors import UserError
+from .machine import bf16_matrix_unit, cpu_cores
 from .neurons import NEURON_KINDS
 from .replay import OBS_NORMS
 from .td3 import PRECISIONS
 
 #: Settings a resumed run may change; every other one must match the stored run.
 RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkpoint_every", "fused")
-#: Runs at least this long fuse (compile) the neuron timesteps unless told otherwise: the one-off
-#: compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays for itself.
-AUTO_FUSE_STEPS = 100_000
+#: Runs at least this long take the fast settings unless told otherwise: fused (compiled) updates,
+#: whose one-off compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays
+#: for itself, bf16-mixed where the CPU has bf16 matrix units, and seed blocks in worker processes
+#: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
+LONG_RUN_STEPS = 100_000
+#: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
+#: and a wish left to the machine matches any recorded choice.
+MACHINE_SETTINGS = ("precision", "workers")
 #: Settings first recorded with a default other than today's: a record without them ran with these.
-#: ``obs_norm`` was ``clip`` before it was a flag.
-RECORD_DEFAULTS: dict[str, Any] = {"obs_norm": "clip"}
+#: ``obs_norm`` was ``clip`` before it was a flag; every run trained in one process before ``workers``.
+RECORD_DEFAULTS: dict[str, Any] = {"obs_norm": "clip", "workers": 1}
 #: ``--protocol`` presets: the conventions of another codebase's training loop, applied beneath the
 #: flags given. ``popsan``: PopSAN's TD3 (and ILC-SAN's): updates from step 1000 in blocks of 50 after
 #: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
@@ -122,12 +128,17 @@ class TrainConfig:
     tensorboard: bool = field(default=False, metadata=flag("also write TensorBoard events", action="store_true"))
     progress: bool = field(default=True, metadata=flag("no progress bar", flags=("--no-progress",),
                                                        action="store_false"))
-    precision: str = field(default="fp32", metadata=flag(
-        "fp32, or bf16-mixed: the update's larger matrix products in bf16, fp32 weights, optimiser and neuron state",
-        choices=list(PRECISIONS)))
+    precision: str | None = field(default=None, metadata=flag(
+        "fp32, or bf16-mixed: the update's larger matrix products in bf16, fp32 weights, optimiser and neuron state "
+        f"(default: bf16-mixed for runs of at least {LONG_RUN_STEPS} steps on a CPU with bf16 matrix units, "
+        "AMX-BF16 or Arm BF16; fp32 otherwise)", choices=list(PRECISIONS)))
+    workers: int | None = field(default=None, metadata=flag(
+        "train the seeds as N blocks in N processes side by side, one run folder and one --resume (default: for "
+        f"runs of at least {LONG_RUN_STEPS} steps on the CPU, one per core and at most one per seed; else 1)",
+        metavar="N"))
     fused: bool | None = field(default=None, metadata=flag(
         f"compile the TD3 update and the spiking neurons' timesteps (same results up to float rounding, faster, "
-        f"minutes of compilation on first use; default: on for runs of at least {AUTO_FUSE_STEPS} steps)",
+        f"minutes of compilation on first use; default: on for runs of at least {LONG_RUN_STEPS} steps)",
         action=argparse.BooleanOptionalAction))
 
     def first_update_step(self) -> int:
@@ -147,7 +158,7 @@ class TrainConfig:
     def use_fused(self) -> bool:
         """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
         auto)."""
-        return self.total_steps >= AUTO_FUSE_STEPS if self.fused is None else self.fused
+        return self.total_steps >= LONG_RUN_STEPS if self.fused is None else self.fused
 
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
@@ -158,7 +169,7 @@ class TrainConfig:
                                 f"choose one of: {', '.join(choices)}")
         for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
                      "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
-                     "critic_lr", "timesteps"):
+                     "critic_lr", "timesteps", "workers"):
             if getattr(self, name) is not None and getattr(self, name) <= 0:
                 raise UserError(f"{flag_name(name)} must be a positive number, got {getattr(self, name)}")
         for name in ("start_steps", "update_start", "expl_noise", "policy_noise", "noise_clip"):
@@ -169,6 +180,9 @@ class TrainConfig:
                             f"the run would never be evaluated; lower --eval-every")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise UserError(f"--seeds must list distinct seeds, zero or positive, got {self.seeds}")
+        if self.workers is not None and self.workers > len(self.seeds):
+            raise UserError(f"--workers {self.workers} is more than the {len(self.seeds)} seeds: each worker trains "
+                            "at least one seed; lower --workers")
         if self.buffer_size < 2:
             raise UserError(f"--buffer-size must be at least 2 slots, got {self.buffer_size}")
         for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
@@ -279,8 +293,43 @@ def read_config(run_dir: Path) -> TrainConfig:
 
 def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
     """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
-    :data:`RESUMABLE_CHANGES`)."""
-    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and getattr(stored, k) != getattr(new, k)]
+    :data:`RESUMABLE_CHANGES`; a :data:`MACHINE_SETTINGS` that ``new`` leaves to the machine
+    matches whatever ``stored`` chose)."""
+    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and getattr(stored, k) != getattr(new, k)
+            and not (k in MACHINE_SETTINGS and getattr(new, k) is None)]
+
+
+def machine_settings(cfg: TrainConfig, cores: int | None = None,
+                     bf16_unit: str | None | bool = False) -> tuple[TrainConfig, list[str]]:
+    """``cfg`` with the :data:`MACHINE_SETTINGS` it leaves open chosen, and a line for each choice
+    saying why (for log.txt). ``cores`` and ``bf16_unit`` (the flag of the CPU's bf16 matrix units,
+    None for none) default to this machine's.
+
+    A run of at least :data:`LONG_RUN_STEPS` steps on the CPU trains in bf16-mixed where the CPU
+    has bf16 matrix units (it learned like fp32: results/learning/hopper-100k-2seed-probe) and splits its seeds into one
+    block per core (at most one per seed): on 2 cores ten seeds in one process reached 1.2-1.6x one
+    seed's throughput, two processes of five about twice that. Other runs: fp32, one process."""
+    long_cpu = cfg.total_steps >= LONG_RUN_STEPS and torch.device(cfg.device).type == "cpu"
+    chosen: dict[str, Any] = {}
+    notes = []
+    if cfg.precision is None:
+        unit = bf16_matrix_unit() if bf16_unit is False else bf16_unit
+        if long_cpu and unit:
+            chosen["precision"] = "bf16-mixed"
+            notes.append(f"precision bf16-mixed: a run of {cfg.total_steps} steps on a CPU with bf16 matrix units "
+                         f"({unit}); --precision fp32 for bitwise-reproducible fp32")
+        else:
+            chosen["precision"] = "fp32"
+            why = "no bf16 matrix units on this CPU" if long_cpu else (
+                f"a run under {LONG_RUN_STEPS} steps" if cfg.total_steps < LONG_RUN_STEPS else f"--device {cfg.device}")
+            notes.append(f"precision fp32: {why}")
+    if cfg.workers is None:
+        n = min(len(cfg.seeds), cores or cpu_cores()) if long_cpu else 1
+        chosen["workers"] = n
+        if n > 1:
+            notes.append(f"workers {n}: {len(cfg.seeds)} seeds on {cores or cpu_cores()} cores as {n} processes side "
+                         "by side; --workers 1 for one process")
+    return dataclasses.replace(cfg, **chosen), notes
 
 
 def with_protocol(settings: dict[str, Any]) -> dict[str, Any]:
@@ -311,3 +360,31 @@ def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfi
         raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; drop these flags, or start a "
                         "new run folder")
     return new
+
+
+def seed_blocks(seeds: Sequence[int], blocks: int) -> list[list[int]]:
+    """``seeds`` in order as ``blocks`` consecutive blocks whose sizes differ by at most one."""
+    sizes = [len(seeds) // blocks + (i < len(seeds) % blocks) for i in range(blocks)]
+    return [list(seeds[sum(sizes[:i]):sum(sizes[:i + 1])]) for i in range(blocks)]
+
+
+def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[str]:
+    """``mdcsan train`` flags giving ``cfg``: the task, actor, seeds, total steps and device always
+    (a resume must restate the last two), every other setting where it differs from what ``train``
+    would take without its flag: the default, or the value of the ``--protocol`` preset given.
+    With ``names``, the flags of those settings only (a resume's: :data:`RESUMABLE_CHANGES`)."""
+    baseline = TrainConfig(**{**with_protocol({"actor": cfg.actor, "protocol": cfg.protocol}), "protocol": None})
+    always = ("env", "actor", "seeds", "total_steps", "device")
+    flags: list[str] = []
+    for name in FIELDS if names is None else names:
+        value = getattr(cfg, name)
+        if value is None or (name not in always and value == getattr(baseline, name)):
+            continue
+        flag = flag_name(name)
+        if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
+            flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
+        elif isinstance(value, list):
+            flags += [flag, *map(str, value)]
+        else:
+            flags += [flag, str(value)]
+    return flags

@@ -11,6 +11,11 @@ Layout of a run folder::
                          between checkpoints N-1 and N (see :class:`ReplayChunks`)
     policies/seed_K.pt   one deployable policy per seed (actor, normalisation, action bounds)
     log.txt              what happened, in words
+
+A run of ``--workers W`` (W > 1) keeps in ``workers/0`` ... ``workers/W-1`` one such folder per
+block of seeds, each trained by its own process with its own checkpoint; its top folder holds the
+config.json of the whole run, its own log.txt, and the CSVs and policies merged from the blocks
+(:func:`merge_worker_folders`), so that every command reading a run folder reads it as one run.
 """
 
 from __future__ import annotations
@@ -233,6 +238,37 @@ class ReplayChunks:
         for path in self.folder.iterdir():
             if _CHUNK_NAME.fullmatch(path.name) and path.name not in keep:
                 path.unlink()
+
+
+#: The CSVs of a run folder (file name, header) that a run of several workers merges.
+RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS))
+
+
+def worker_dirs(run_dir: Path, workers: int) -> list[Path]:
+    """The block folders of a run of ``workers`` worker processes (none for one)."""
+    return [Path(run_dir) / "workers" / str(k) for k in range(workers)] if workers > 1 else []
+
+
+def merge_worker_folders(run_dir: Path, blocks: Sequence[Path]) -> None:
+    """Write into ``run_dir`` each CSV of :data:`RUN_CSVS` holding the rows of every block folder
+    (ordered by step, then by the blocks' order, which keeps the seeds in order), and copy each
+    block's policies that changed since the last merge. Every file is replaced atomically, so a
+    reader never sees half a merge."""
+    run_dir = Path(run_dir)
+    for name, fields in RUN_CSVS:
+        parts = [read_csv(b / name) for b in blocks if (b / name).is_file()]
+        if not parts:
+            continue
+        rows = sorted((r for part in parts for r in part), key=lambda r: int(float(r["step"])))
+        atomic_write(run_dir / name, lambda f, rows=rows, fields=fields: f.write(_csv_text(fields, rows).encode()))
+    for block in blocks:
+        for source in sorted((block / "policies").glob("seed_*.pt")):
+            target = run_dir / "policies" / source.name
+            if target.is_file() and target.stat().st_mtime_ns >= source.stat().st_mtime_ns:
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            data = source.read_bytes()
+            atomic_write(target, lambda f, data=data: f.write(data))
 
 
 def policy_path(run_dir: Path, seed: int) -> Path:

@@ -30,13 +30,22 @@ from tqdm import tqdm
 from .actors import make_actor, select_member
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
 from .collect import Collector, NonFiniteError
-from .config import RESUMABLE_CHANGES, TrainConfig, add_flags, flag_name, given_settings, resolve_config
+from .config import (
+    RESUMABLE_CHANGES,
+    TrainConfig,
+    add_flags,
+    flag_name,
+    given_settings,
+    machine_settings,
+    resolve_config,
+)
 from .critics import TwinCritic
 from .errors import UserError
 from .evaluate import Evaluator, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
+from .workers import run_workers
 
 __all__ = ["DiskFullError", "NonFiniteError", "Trainer", "prepare_run", "read_checkpoint"]
 
@@ -56,6 +65,11 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
         cfg.validate()
+        if cfg.workers not in (None, 1):
+            raise UserError(f"a Trainer trains its seeds in one process, not --workers {cfg.workers}: "
+                            "mdcsan.workers.run_workers splits them among processes")
+        # the machine's choices (precision; one worker) are made once and recorded with the run
+        cfg, self.choices = machine_settings(dataclasses.replace(cfg, workers=1))
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.device = torch.device(cfg.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
@@ -78,6 +92,7 @@ class Trainer:
             self.close()
             raise UserError(str(err)) from None
         critic = TwinCritic(spec.obs_dim, spec.act_dim, cfg.seeds).to(self.device)
+        assert cfg.precision is not None  # chosen by machine_settings
         td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
                             cfg.actor_lr or self.actor.default_lr, cfg.critic_lr, cfg.precision)
         self.td3 = TD3(self.actor, critic, self.norm, td3_cfg)
@@ -250,6 +265,15 @@ class Trainer:
         torch.set_flush_denormal(False)
 
 
+def clear_run_dir(run_dir: Path, force: bool) -> None:
+    """Make way for a new run in ``run_dir``: delete what it holds with ``force``, else refuse."""
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise UserError(f"{run_dir} already holds a run: pass --resume {run_dir} to continue it, or --force "
+                            "to delete it and start again")
+        shutil.rmtree(run_dir)
+
+
 def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bool = False) -> Trainer:
     """A trainer for a new run folder (refusing to overwrite one without ``force``) or for
     resuming an existing one from its checkpoint. Every setting is checked before anything in the
@@ -269,14 +293,12 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
             trainer.log(f"resumed at step {trainer.step}")
             write_json(run_dir / "config.json", trainer.config_record())
             return trainer
-        if run_dir.exists() and any(run_dir.iterdir()):
-            if not force:
-                raise UserError(f"{run_dir} already holds a run: pass --resume {run_dir} to continue it, or --force "
-                                "to delete it and start again")
-            shutil.rmtree(run_dir)
+        clear_run_dir(run_dir, force)
         trainer.logs.open()
         write_json(run_dir / "config.json", trainer.config_record())
         trainer.log(f"started: {cfg.env}, {cfg.actor}, seeds {cfg.seeds}")
+        for note in trainer.choices:
+            trainer.log(note)
         trainer.start()
         return trainer
     except BaseException as err:
@@ -290,12 +312,14 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "train", help="train actors with TD3, several seeds in one process",
+        "train", help="train actors with TD3, several seeds at once",
         description="Train an actor of the MDC-SAN paper with TD3 against twin deep critics on a Gymnasium task, "
-        "all seeds in one process. Defaults are the paper's protocol (1M steps, evaluation every 10k steps over 10 "
+        "the seeds stacked in one process or, for long runs on the CPU, in blocks in one process per core "
+        "(--workers). Defaults are the paper's protocol (1M steps, evaluation every 10k steps over 10 "
         "noise-free episodes, 10k random start steps). Writes a run folder: config.json, evaluations.csv, "
         "firing_rates.csv, progress.csv, checkpoint.pt with the replay buffer saved incrementally in replay/, "
-        "policies/seed_K.pt, log.txt. SIGINT or SIGTERM finish the step, write a checkpoint and exit with 128 + the "
+        "policies/seed_K.pt, log.txt (with workers, each block's own folder under workers/ and the CSVs and "
+        "policies merged). SIGINT or SIGTERM finish the step, write a checkpoint and exit with 128 + the "
         "signal; --resume continues exactly where the last checkpoint stopped.")
     add_flags(p)
     p.add_argument("--run-dir", type=Path, default=argparse.SUPPRESS,
@@ -318,7 +342,16 @@ def run(args: argparse.Namespace) -> int:
     if resume is not None and run_dir is not None and Path(run_dir).resolve() != Path(resume).resolve():
         raise UserError(f"--resume {resume} and --run-dir {run_dir} name different folders: give --resume alone")
     cfg = resolve_config(given, resume)
-    run_dir = resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}"
+    run_dir = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
+    layout, notes = machine_settings(cfg)
+    if layout.workers and layout.workers > 1:
+        layout.validate()
+        if resume is None:
+            clear_run_dir(run_dir, getattr(args, "force", False))
+        status = run_workers(layout, run_dir, notes)
+        if status == 0:
+            print(f"run folder: {run_dir}")
+        return status
     try:
         trainer = prepare_run(cfg, run_dir, resume=resume is not None, force=getattr(args, "force", False))
     except KeyboardInterrupt:

@@ -27,7 +27,7 @@ What to run is kept apart from how, one module each, every one importing only th
 it:
 
 - :mod:`~mdcsan.experiment.grid`: :func:`load_grid`, :func:`expand_grid`, :func:`scale` and
-  :func:`split_seeds` give :class:`Configuration` s; :func:`train_flags` their ``mdcsan train``
+  :func:`split_seeds` give :class:`Configuration` s; :func:`mdcsan.config.train_flags` their ``mdcsan train``
   flags.
 - :mod:`~mdcsan.experiment.state`: :func:`run_state` says what a run folder needs
   (:class:`RunState`).
@@ -53,10 +53,8 @@ from .grid import (
     load_grid,
     run_name,
     scale,
-    seed_blocks,
     shipped_grids,
     split_seeds,
-    train_flags,
 )
 from .jobs import GridResult, Job, Outcome, Runner, Status, plan, settle, trained
 from .local import Backend, LocalBackend, LocalRunner, run_grid
@@ -68,5 +66,5 @@ __all__ = [
     "AXIS_SETTINGS", "GRID_KEYS", "RUNNABLE", "Action", "Backend", "Configuration", "GridResult", "Job",
     "LocalBackend", "LocalRunner", "Outcome", "RayRunner", "RunState", "Runner", "Status", "claim_lock",
     "exit_reason", "expand_grid", "last_line", "load_grid", "plan", "relay", "run_grid", "run_grid_ray", "run_name",
-    "run_state", "scale", "seed_blocks", "settle", "shipped_grids", "split_seeds", "train_flags", "trained",
+    "run_state", "scale", "settle", "shipped_grids", "split_seeds", "trained",
 ]

@@ -21,7 +21,7 @@ from typing import Any
 
 from ..actors import ACTORS, SpikingActor, default_options
 from ..coding import CODINGS
-from ..config import FIELDS, HINTS, SPIKING_SETTINGS, TrainConfig, flag_name, with_protocol
+from ..config import HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
 from ..errors import UserError
 from ..neurons import NEURON_KINDS
 
@@ -133,12 +133,6 @@ def scale(configurations: Sequence[Configuration], total_steps: int | None = Non
     return out
 
 
-def seed_blocks(seeds: Sequence[int], blocks: int) -> list[list[int]]:
-    """``seeds`` in order as ``blocks`` consecutive blocks whose sizes differ by at most one."""
-    sizes = [len(seeds) // blocks + (i < len(seeds) % blocks) for i in range(blocks)]
-    return [list(seeds[sum(sizes[:i]):sum(sizes[:i + 1])]) for i in range(blocks)]
-
-
 def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
     """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
     ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
@@ -160,27 +154,6 @@ def split_seeds(configurations: Sequence[Configuration], per_run: int | None) ->
             suffix = f"_seeds{block[0]}-{block[-1]}" if len(block) > 1 else f"_seed{block[0]}"
             out.append(Configuration(c.name + suffix, dataclasses.replace(c.train, seeds=block)))
     return out
-
-
-def train_flags(cfg: TrainConfig) -> list[str]:
-    """``mdcsan train`` flags giving ``cfg``: the task, actor, seeds, total steps and device always
-    (a resume must restate the last two), every other setting where it differs from what ``train``
-    would take without its flag: the default, or the value of the ``--protocol`` preset given."""
-    baseline = TrainConfig(**{**with_protocol({"actor": cfg.actor, "protocol": cfg.protocol}), "protocol": None})
-    always = ("env", "actor", "seeds", "total_steps", "device")
-    flags: list[str] = []
-    for name in FIELDS:
-        value = getattr(cfg, name)
-        if value is None or (name not in always and value == getattr(baseline, name)):
-            continue
-        flag = flag_name(name)
-        if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
-            flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
-        elif isinstance(value, list):
-            flags += [flag, *map(str, value)]
-        else:
-            flags += [flag, str(value)]
-    return flags
 
 
 def _names(grid: dict[str, Any], key: str, label: str, required: bool = False,

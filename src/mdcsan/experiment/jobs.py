@@ -11,7 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Protocol
 
-from .grid import Configuration, train_flags
+from ..config import train_flags
+from .grid import Configuration
 from .state import RUNNABLE, Action, RunState, run_state
 
 #: What running a job did.

@@ -12,6 +12,7 @@ import torch
 
 from ..config import TrainConfig, changed_settings, read_config
 from ..errors import UserError
+from ..runs import worker_dirs
 
 #: What a run folder needs: ``start`` a new run, ``restart`` one that never reached its first
 #: checkpoint, ``resume`` from the checkpoint, ``skip`` a finished run, or nothing because of a
@@ -51,14 +52,19 @@ def run_state(run_dir: Path, cfg: TrainConfig) -> RunState:
         diffs = ", ".join(f"{k} (run: {getattr(stored, k)!r}, wanted: {getattr(cfg, k)!r})" for k in changed)
         return RunState("conflict", f"{run_dir} holds a run with other settings: {diffs}; use another --runs-dir, "
                         "or move the folder away")
-    path = run_dir / "checkpoint.pt"
-    if not path.is_file():
+    # a run of several workers has a checkpoint per block; it stands where its slowest block does
+    paths = [d / "checkpoint.pt" for d in worker_dirs(run_dir, stored.workers or 1)] or [run_dir / "checkpoint.pt"]
+    if not any(p.is_file() for p in paths):
         return RunState("restart", "start again: the run never reached its first checkpoint")
-    try:
-        step = int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["step"])
-    except Exception as err:  # any unreadable file: torch raises many kinds
-        return RunState("conflict", f"{path} cannot be read ({err.__class__.__name__}); delete {run_dir} to "
-                        "start the run again")
+    steps = []
+    for path in paths:
+        try:
+            steps.append(int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["step"])
+                         if path.is_file() else 0)
+        except Exception as err:  # any unreadable file: torch raises many kinds
+            return RunState("conflict", f"{path} cannot be read ({err.__class__.__name__}); delete {run_dir} to "
+                            "start the run again")
+    step = min(steps)
     if step >= cfg.total_steps:
         return RunState("skip", f"finished at step {step}", step)
     return RunState("resume", f"resume from step {step} of {cfg.total_steps}", step)

@@ -1,0 +1,150 @@
+"""The speed settings left to the machine, and runs whose seeds train as blocks in worker processes.
+
+A long run on the CPU takes bf16-mixed where the CPU has bf16 matrix units and one worker process
+per core; short runs stay fp32 in one process. A run of several workers is one run folder: its
+CSVs and policies are those of one process per block, merged, and it resumes exactly."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from mdcsan.cli import main
+from mdcsan.config import LONG_RUN_STEPS, TrainConfig, changed_settings, machine_settings
+from mdcsan.experiment import run_state
+from mdcsan.machine import bf16_matrix_unit, cpu_cores, cpu_flags
+from mdcsan.runs import load_policy
+
+SHORT = ["--env", "Hopper-v5", "--eval-every", "100", "--eval-episodes", "1", "--start-steps", "60",
+         "--batch-size", "16", "--buffer-size", "500", "--log-every", "50", "--no-progress", "--actor", "dan"]
+TIMING = {"wall_s", "steps_per_s"}
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+def by_step(parts: list[list[dict[str, str]]]) -> list[dict[str, str]]:
+    return sorted((r for p in parts for r in p), key=lambda r: int(r["step"]))
+
+
+def test_a_long_cpu_run_takes_bf16_and_a_worker_per_core_where_the_machine_has_them():
+    seeds = list(range(10))
+    long = TrainConfig(seeds=seeds, total_steps=LONG_RUN_STEPS)
+    chosen, notes = machine_settings(long, cores=2, bf16_unit="amx_bf16")
+    assert (chosen.precision, chosen.workers) == ("bf16-mixed", 2)
+    assert any("amx_bf16" in n for n in notes) and any("workers 2" in n for n in notes)
+    chosen, notes = machine_settings(long, cores=2, bf16_unit=None)
+    assert (chosen.precision, chosen.workers) == ("fp32", 2)
+    assert any("no bf16 matrix units" in n for n in notes)
+    assert machine_settings(TrainConfig(seeds=[0, 1, 2], total_steps=LONG_RUN_STEPS), cores=16,
+                            bf16_unit=None)[0].workers == 3  # at most one worker per seed
+
+
+def test_short_runs_cuda_runs_and_explicit_choices_are_left_as_they_are():
+    short, _ = machine_settings(TrainConfig(seeds=list(range(10)), total_steps=LONG_RUN_STEPS - 1), cores=2,
+                                bf16_unit="amx_bf16")
+    assert (short.precision, short.workers) == ("fp32", 1)
+    cuda, _ = machine_settings(TrainConfig(seeds=[0, 1], device="cuda"), cores=2, bf16_unit="amx_bf16")
+    assert (cuda.precision, cuda.workers) == ("fp32", 1)
+    given = TrainConfig(seeds=[0, 1], precision="fp32", workers=1)
+    chosen, notes = machine_settings(given, cores=2, bf16_unit="amx_bf16")
+    assert chosen == given and notes == []
+
+
+def test_a_choice_left_to_the_machine_matches_any_recorded_choice():
+    stored = TrainConfig(precision="bf16-mixed", workers=2)
+    assert changed_settings(stored, TrainConfig()) == []
+    assert changed_settings(stored, TrainConfig(precision="fp32", workers=1)) == ["precision", "workers"]
+
+
+def test_the_cores_a_run_may_use_are_its_schedulers_share(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    every = cpu_cores()
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert cpu_cores() == 1  # one of several trainings side by side: one worker, one thread
+    monkeypatch.setenv("OMP_NUM_THREADS", str(every + 8))
+    assert cpu_cores() == every  # never more than the process may run on
+
+
+def test_bf16_matrix_units_are_read_from_the_cpu_flags(tmp_path):
+    x86 = tmp_path / "x86"
+    x86.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx512f avx512_bf16 amx_tile amx_bf16\n\nprocessor\t: 1\n")
+    arm = tmp_path / "arm"
+    arm.write_text("processor\t: 0\nFeatures\t: fp asimd sve bf16 i8mm\n")
+    old = tmp_path / "old"
+    old.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16\n")
+    assert bf16_matrix_unit(cpu_flags(x86), "x86_64") == "amx_bf16"
+    assert bf16_matrix_unit(cpu_flags(arm), "aarch64") == "bf16"
+    assert bf16_matrix_unit(cpu_flags(old), "x86_64") is None  # vector bf16 dot products, no matrix units
+    assert bf16_matrix_unit(cpu_flags(tmp_path / "missing"), "x86_64") is None
+
+
+def test_bench_measures_what_a_long_training_run_would_take(capsys):
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--steps", "20",
+                 "--warmup", "100", "--no-fused", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    chosen, _ = machine_settings(TrainConfig(env="Pendulum-v1", actor="dan", seeds=[0, 1],
+                                             total_steps=LONG_RUN_STEPS))
+    assert (r["processes"], r["precision"]) == (chosen.workers, chosen.precision)
+
+
+@pytest.mark.slow
+def test_a_run_of_two_workers_is_two_one_process_runs_merged(tmp_path):
+    run = tmp_path / "both"
+    assert main(["train", *SHORT, "--seeds", "0", "3", "--workers", "2", "--total-steps", "200",
+                 "--run-dir", str(run)]) == 0
+    alone = []
+    for seed in (0, 3):
+        assert main(["train", *SHORT, "--seeds", str(seed), "--total-steps", "200",
+                     "--run-dir", str(tmp_path / f"seed{seed}")]) == 0
+        alone.append(tmp_path / f"seed{seed}")
+    for name in ("evaluations.csv", "progress.csv"):
+        assert rows(run / name) == by_step([rows(a / name) for a in alone])
+    record = json.loads((run / "config.json").read_text())
+    assert (record["seeds"], record["workers"], record["worker_seeds"]) == ([0, 3], 2, [[0], [3]])
+    assert record["obs_dim"] == 11  # the task's sizes, read from the first block
+    policy = load_policy(run, 3)
+    expected = load_policy(alone[1], 3)
+    obs = torch.zeros(1, 11).numpy()
+    assert (policy.act(obs) == expected.act(obs)).all()
+    assert "as 2 workers" in (run / "log.txt").read_text()
+
+
+@pytest.mark.slow
+def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_path, capsys):
+    run, straight = tmp_path / "resumed", tmp_path / "straight"
+    flags = [*SHORT, "--seeds", "0", "1", "--workers", "2"]
+    assert main(["train", *flags, "--total-steps", "100", "--run-dir", str(run)]) == 0
+    cfg = TrainConfig(env="Hopper-v5", actor="dan", seeds=[0, 1], total_steps=200, eval_every=100,
+                      eval_episodes=1, start_steps=60, batch_size=16, buffer_size=500, log_every=50, progress=False)
+    state = run_state(run, cfg)
+    assert (state.action, state.step) == ("resume", 100)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--workers", "1", "--total-steps", "200"]) == 2
+    assert "--workers (run: 2, given: 1)" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run), "--total-steps", "200"]) == 0
+    assert main(["train", *flags, "--total-steps", "200", "--run-dir", str(straight)]) == 0
+    for name in ("evaluations.csv", "progress.csv"):
+        assert rows(run / name) == rows(straight / name)
+    assert run_state(run, cfg).action == "skip"
+
+
+@pytest.mark.slow
+def test_a_failing_worker_stops_the_others_and_is_named(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert main(["train", *SHORT, "--seeds", "0", "1", "--workers", "2", "--total-steps", "100",
+                 "--run-dir", str(run)]) == 0
+    (run / "workers" / "1" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--total-steps", "200"]) == 2
+    err = capsys.readouterr().err
+    assert "worker 1 (seeds [1]) failed" in err and f"mdcsan train --resume {run}" in err
+    assert "worker 1 (seeds [1]) failed" in (run / "log.txt").read_text()
+    # the healthy block stopped at a checkpoint or finished: nothing it trained is lost
+    assert int(torch.load(run / "workers" / "0" / "checkpoint.pt", weights_only=False)["step"]) >= 100
