@@ -20,6 +20,7 @@ from mdcsan.envs import make_env
 
 
 def main() -> None:
+    """Train Stable-Baselines3's TD3 on one seed and print its timed steps' throughput as JSON."""
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--env", default="Hopper-v5")
     p.add_argument("--steps", type=int, default=3000)
@@ -45,10 +46,14 @@ def main() -> None:
                 action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)),
                 policy_kwargs={"net_arch": [256, 256]}, seed=0, device="cpu")
     model.learn(settle + args.steps, callback=Clock())
-    sps = args.steps / (time.perf_counter() - marks["start"])
+    end = time.perf_counter()
+    sps = args.steps / (end - marks["start"])
+    # timed_window: the system-wide monotonic clock, as `mdcsan bench` reports it, so that
+    # targets_table.py can find the bench lines measured between two of these
     print(json.dumps({"impl": "stable-baselines3 TD3", "env": args.env, "actor": "dan (MlpPolicy 256x256)",
                       "seeds": 1, "steps": args.steps, "steps_per_s_per_seed": round(sps, 2),
-                      "seed_steps_per_s": round(sps, 2), "threads": torch.get_num_threads()}))
+                      "seed_steps_per_s": round(sps, 2), "threads": torch.get_num_threads(),
+                      "timed_window": [marks["start"], end]}))
 
 
 if __name__ == "__main__":
