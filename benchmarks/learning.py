@@ -49,6 +49,11 @@ class Suite:
     configs: dict[str, list[str]] = field(default_factory=dict)
 
 
+#: The speed settings every run of ours takes, whatever the machine would choose: a suite compares
+#: learning conventions, so its runs share one precision (fp32, the default before long runs took
+#: bf16-mixed on CPUs with bf16 matrix units) and one process each (two jobs side by side).
+SPEED_SETTINGS = ["--precision", "fp32", "--workers", "1"]
+
 SUITES = {
     "hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
         "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
@@ -131,7 +136,7 @@ class Job:
         return [mdcsan, "train", "--env", suite.env, "--seeds", *map(str, suite.seeds), "--total-steps",
                 str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes", str(suite.eval_episodes),
                 "--start-steps", str(suite.start_steps), "--no-progress", "--force", "--run-dir", str(self.run_dir),
-                *suite.configs[self.config]]
+                *SPEED_SETTINGS, *suite.configs[self.config]]
 
 
 def jobs(name: str, root: Path, only: list[str] | None) -> list[Job]:
