@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -148,3 +152,25 @@ def test_a_failing_worker_stops_the_others_and_is_named(tmp_path, capsys):
     assert "worker 1 (seeds [1]) failed" in (run / "log.txt").read_text()
     # the healthy block stopped at a checkpoint or finished: nothing it trained is lost
     assert int(torch.load(run / "workers" / "0" / "checkpoint.pt", weights_only=False)["step"]) >= 100
+
+
+@pytest.mark.slow
+def test_a_stopped_run_of_workers_loses_nothing(tmp_path):
+    """SIGTERM to the run stops every block at a checkpoint; the resumed run ends as one that was
+    never stopped."""
+    run, straight = tmp_path / "stopped", tmp_path / "straight"
+    flags = [*SHORT, "--seeds", "0", "1", "--workers", "2", "--total-steps", "300", "--checkpoint-every", "20"]
+    proc = subprocess.Popen([sys.executable, "-m", "mdcsan.cli", "train", *flags, "--run-dir", str(run)],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not all((run / "workers" / k / "checkpoint.pt").is_file() for k in ("0", "1")):
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before its first checkpoints"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + signal.SIGTERM and f"mdcsan train --resume {run}" in err
+    assert "stopped by SIGTERM" in (run / "log.txt").read_text()
+    assert main(["train", "--resume", str(run)]) == 0
+    assert main(["train", *flags, "--run-dir", str(straight)]) == 0
+    for name in ("evaluations.csv", "progress.csv"):
+        assert rows(run / name) == rows(straight / name)
