@@ -16,7 +16,8 @@ its TensorBoard writer is replaced by one that writes nothing. `--coding` picks 
 ``det`` (deterministic, what it uses on HalfCheetah and Ant, and on any task name it does not
 know) or ``poi`` (Poisson, what it uses on Hopper-v3 and Walker2d-v3).
 
-`evaluate` imports each saved epoch with `mdcsan import-popsan` and evaluates it with our protocol
+`evaluate` imports each saved epoch with `mdcsan import-popsan --coding pop-det|pop-poi` (the
+encoder it was trained with) and evaluates it with our protocol
 (10 noise-free episodes, episode k reset with seed k), writing ``evaluations.csv`` and
 ``config.json`` (actor ``popsan-ref``): PopSAN's own test returns, from unseeded episodes, are kept
 in ``popsan_log.txt`` only.
@@ -119,7 +120,8 @@ def evaluate(run: Path, episodes: int) -> None:
     log.create()
     for epoch, model in models:
         with tempfile.TemporaryDirectory() as tmp:
-            imported = import_popsan(model, model.with_name(model.stem + "_mean_var.p"), record["env"], Path(tmp) / "r")
+            imported = import_popsan(model, model.with_name(model.stem + "_mean_var.p"), record["env"], Path(tmp) / "r",
+                                     coding=f"pop-{record['coding']}")
             policy = load_policy(imported, 0)
             res = summarize(Evaluator(record["env"], 1, episodes).run(policies_act([policy])))
         row = {"seed": record["seeds"][0], "step": epoch * EPOCH_STEPS, "return_mean": float(res["return_mean"][0]),

@@ -16,6 +16,7 @@ import torch
 
 import mdcsan
 from mdcsan import popsan
+from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.evaluate import evaluate_run
 from mdcsan.popsan import import_popsan, read_checkpoint, read_mean_var
@@ -245,3 +246,16 @@ def test_statistics_of_another_size_are_refused(tmp_path):
     path.write_bytes(pickle.dumps([np.zeros(11, np.float32), np.ones(11, np.float32)]))
     with pytest.raises(UserError, match="statistics of 11-dimensional observations, but the checkpoint .* takes 17"):
         import_popsan(MODEL, path, "HalfCheetah-v5", tmp_path / "run")
+
+
+@needs_reference
+def test_an_actor_trained_with_poisson_spikes_imports_with_that_encoder(tmp_path, capsys):
+    """PopSAN's script trains Hopper and Walker2d with its Poisson encoder; --coding pop-poi keeps it,
+    and the default stays its deterministic one."""
+    out = tmp_path / "poi"
+    assert main(["import-popsan", str(MODEL), str(MEAN_VAR), "--env", "HalfCheetah-v5", "--out", str(out),
+                 "--coding", "pop-poi"]) == 0
+    assert json.loads((out / "config.json").read_text())["actor_options"]["coding"] == "pop-poi"
+    assert mdcsan.load_policy(out).actor.coding == "pop-poi"
+    with pytest.raises(UserError, match="pop-det or pop-poi"):
+        import_popsan(MODEL, MEAN_VAR, "HalfCheetah-v5", tmp_path / "uni", coding="pop-uni")

@@ -60,6 +60,11 @@ POPSAN_OPTIONS: dict[str, Any] = {
     "current_decay": 0.5, "voltage_decay": 0.75, "window": 0.5,
 }
 
+#: PopSAN's encoders as ``--coding`` values: its deterministic one (``PopSpikeEncoderRegularSpike``,
+#: what its script runs on HalfCheetah, Ant and any task name it does not know) and its Poisson one
+#: (``PopSpikeEncoderPoissonSpike``, what it runs on Hopper-v3 and Walker2d-v3).
+POPSAN_CODINGS = ("pop-det", "pop-poi")
+
 #: PopSAN clips normalised observations to [-3, 3].
 POPSAN_CLIP = 3.0
 
@@ -231,14 +236,16 @@ def popsan_sizes(state_dict: Mapping[str, Tensor], path: Path) -> PopSANSizes:
     return PopSANSizes(obs_dim, pop_size, tuple(sizes), act_dim, out_pop_size)
 
 
-def build_actor(state_dict: Mapping[str, Tensor], sizes: PopSANSizes) -> Actor:
-    """The one-seed ``lif-san`` actor (PopSAN's options) holding ``state_dict``'s weights.
+def build_actor(state_dict: Mapping[str, Tensor], sizes: PopSANSizes, coding: str = "pop-det") -> Actor:
+    """The one-seed ``lif-san`` actor (PopSAN's options, its encoder ``coding`` of
+    :data:`POPSAN_CODINGS`) holding ``state_dict``'s weights.
 
     Linear weights ``(out, in)`` become ``[1, in, out]``, biases ``(out,)`` ``[1, 1, out]``; the
     grouped decoder's ``(M, 1, J_out)`` becomes ``[1, M, J_out]`` and its bias ``[1, 1, M]``.
     """
     actor = make_actor("lif-san", sizes.obs_dim, sizes.act_dim, 1.0, (0,), pop_size=sizes.pop_size,
-                       out_pop_size=sizes.out_pop_size, hidden_sizes=list(sizes.hidden_sizes), **POPSAN_OPTIONS)
+                       out_pop_size=sizes.out_pop_size, hidden_sizes=list(sizes.hidden_sizes),
+                       **{**POPSAN_OPTIONS, "coding": coding})
     sd = {k: v.detach().to(torch.float32) for k, v in state_dict.items()}
     linears = [f"snn.hidden_layers.{i}" for i in range(len(sizes.hidden_sizes))] + ["snn.out_pop_layer"]
     ours = {"encoder.mu": sd["encoder.mean"], "encoder.sigma": sd["encoder.std"],
@@ -256,8 +263,9 @@ def _sha256(path: Path) -> str:
 
 
 def import_popsan(model_path: str | Path, mean_var_path: str | Path, env_id: str, out_dir: str | Path,
-                  force: bool = False) -> Path:
-    """Write a run folder holding PopSAN's actor as seed 0's policy; returns ``out_dir``.
+                  force: bool = False, coding: str = "pop-det") -> Path:
+    """Write a run folder holding PopSAN's actor as seed 0's policy, with the encoder ``coding`` it
+    was trained with (:data:`POPSAN_CODINGS`); returns ``out_dir``.
 
     The folder has ``config.json`` (env, actor ``lif-san``, actor_options, seeds [0], sizes,
     action bounds, a ``source`` entry naming the imported files and their SHA-256),
@@ -272,6 +280,8 @@ def import_popsan(model_path: str | Path, mean_var_path: str | Path, env_id: str
             statistics' or the task's. Nothing is written or deleted then.
     """
     model_path, mean_var_path, out_dir = Path(model_path), Path(mean_var_path), Path(out_dir)
+    if coding not in POPSAN_CODINGS:
+        raise UserError(f"PopSAN's encoders are --coding {' or '.join(POPSAN_CODINGS)}, not {coding!r}")
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f"{out_dir} is a file: give a folder to write the imported run into")
     if out_dir.exists() and any(out_dir.iterdir()) and not force:
@@ -296,7 +306,7 @@ def import_popsan(model_path: str | Path, mean_var_path: str | Path, env_id: str
     if mismatches:
         raise UserError(f"the checkpoint {model_path} does not fit {env_id}: it has {'; and '.join(mismatches)}. "
                         "Give the task it was trained on with --env")
-    actor = build_actor(state_dict, sizes)
+    actor = build_actor(state_dict, sizes, coding)
 
     if out_dir.exists() and force:
         shutil.rmtree(out_dir)
@@ -327,10 +337,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--env", required=True, help="Gymnasium task the actor acts in, e.g. HalfCheetah-v5")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="run folder to write")
     p.add_argument("--force", action="store_true", help="replace an existing, non-empty DIR")
+    p.add_argument("--coding", choices=POPSAN_CODINGS, default="pop-det",
+                   help="the encoder the actor was trained with: pop-det (deterministic; PopSAN's script on "
+                   "HalfCheetah, Ant and task names it does not know) or pop-poi (Poisson; its script on Hopper-v3 "
+                   "and Walker2d-v3) (default pop-det)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    out = import_popsan(args.model, args.mean_var, args.env, args.out, args.force)
+    out = import_popsan(args.model, args.mean_var, args.env, args.out, args.force, args.coding)
     print(f"imported {args.model} into {out}; evaluate it with: mdcsan eval {out}")
     return 0
