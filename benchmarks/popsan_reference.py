@@ -105,6 +105,7 @@ def reference_record(env_id: str, seed: int, coding: str, epochs: int, commit: s
     """config.json of a reference run: enough for `mdcsan report` (env, actor, seeds, start steps)."""
     return {"env": env_id, "actor": "popsan-ref", "seeds": [seed], "total_steps": epochs * EPOCH_STEPS,
             "eval_every": EPOCH_STEPS, "eval_episodes": 10, "start_steps": 10_000, "coding": coding,
+            "actor_options": {"coding": f"pop-{coding}"},  # tells the two encoders apart in `mdcsan report`
             "implementation": "combra-lab/pop-spiking-deep-rl popsan_td3/td3_cuda_norm.py", "popsan_commit": commit,
             "versions": versions(), "command": sys.argv}
 
