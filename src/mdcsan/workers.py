@@ -116,11 +116,14 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
     procs: list[subprocess.Popen] = []
     stop: list[int] = []
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.append(signum)
+    def stop_all() -> None:  # every block still running checkpoints and exits
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.append(signum)
+        stop_all()
 
     old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
     failed: tuple[int, str] | None = None
@@ -145,8 +148,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
                         on_signal(code - 128, None)
                     else:
                         failed = (k, exit_reason(code, tail(output_path(blocks[k]))))
-                        on_signal(signal.SIGTERM, None)
-                        stop.clear()
+                        stop_all()
                 if time.monotonic() - last_merge >= MERGE_EVERY_S:
                     merge_worker_folders(run_dir, blocks)
                     bar.update(slowest_step(blocks) - bar.n)
