@@ -37,6 +37,13 @@ from typing import IO
 PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv")
 
 
+#: The speed settings a suite's runs take unless it says otherwise, whatever the machine would
+#: choose: a suite compares learning conventions, so its runs share one precision (fp32, the
+#: default before long runs took bf16-mixed on CPUs with bf16 matrix units) and one process each
+#: (two jobs side by side).
+SPEED_SETTINGS = ("--precision", "fp32", "--workers", "1")
+
+
 @dataclass(frozen=True)
 class Suite:
     env: str
@@ -47,12 +54,11 @@ class Suite:
     start_steps: int = 10_000
     #: configuration name -> extra ``mdcsan train`` flags; ``sb3-td3`` is Stable-Baselines3
     configs: dict[str, list[str]] = field(default_factory=dict)
+    #: the speed flags every run of ours takes; ``()``: what a long training run takes on the
+    #: machine (one worker, since each job has one thread; bf16-mixed where the CPU has bf16
+    #: matrix units), as the reproduction grid's runs do
+    speed: tuple[str, ...] = SPEED_SETTINGS
 
-
-#: The speed settings every run of ours takes, whatever the machine would choose: a suite compares
-#: learning conventions, so its runs share one precision (fp32, the default before long runs took
-#: bf16-mixed on CPUs with bf16 matrix units) and one process each (two jobs side by side).
-SPEED_SETTINGS = ["--precision", "fp32", "--workers", "1"]
 
 SUITES = {
     "hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
@@ -83,8 +89,10 @@ SUITES = {
         "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
         "mdc-san": ["--actor", "mdc-san"],
     }),
-    # the ILC-SAN issue's learning check: the three spiking actors under one protocol
-    "ilc-san-hopper-300k": Suite("Hopper-v5", 300_000, 10_000, configs={
+    # the ILC-SAN issue's learning check: the three spiking actors under one protocol, with the
+    # machine's speed settings, so that the lif-san and mdc-san runs are also the reproduction's
+    # Hopper-v5 cells (the paper-main grid's protocol at 300k steps)
+    "ilc-san-hopper-300k": Suite("Hopper-v5", 300_000, 10_000, speed=(), configs={
         "ilc-san": ["--actor", "ilc-san"],
         "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
         "mdc-san": ["--actor", "mdc-san"],
@@ -136,7 +144,7 @@ class Job:
         return [mdcsan, "train", "--env", suite.env, "--seeds", *map(str, suite.seeds), "--total-steps",
                 str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes", str(suite.eval_episodes),
                 "--start-steps", str(suite.start_steps), "--no-progress", "--force", "--run-dir", str(self.run_dir),
-                *SPEED_SETTINGS, *suite.configs[self.config]]
+                *suite.speed, *suite.configs[self.config]]
 
 
 def jobs(name: str, root: Path, only: list[str] | None) -> list[Job]:
