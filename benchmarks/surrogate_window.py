@@ -42,23 +42,12 @@ def window_figures(policy: Policy, states: np.ndarray) -> tuple[list[dict[str, f
     obs = torch.from_numpy(policy.normalize(states)).float().unsqueeze(0)  # [1, B, obs_dim]
     generator = torch.Generator().manual_seed(0)
     with torch.no_grad():
-        inputs = actor.input_spikes(actor.stimulation(obs), generator)  # [1, T, B, K]
-        state = [None] * len(actor.layers)
-        inside = [0.0] * len(actor.layers)
-        spikes: list[list[torch.Tensor]] = [[] for _ in actor.layers]
-        for t in range(actor.timesteps):
-            o = inputs[:, t]
-            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
-                x = layer(o)
-                if state[i] is None:
-                    state[i] = neuron.initial_state(x)
-                o, state[i] = neuron.step(x, state[i])
-                inside[i] += ((state[i].v - neuron.threshold).abs() < neuron.window).float().mean().item()
-                spikes[i].append(o)
+        trace = actor.trace(obs, generator)  # trace[l][t]: layer l's neuron state after step t
         figures = []
-        for i in range(len(actor.layers)):
-            counts = torch.stack(spikes[i]).sum(0)[0]  # [B, n]
-            figures.append({"in_window": inside[i] / actor.timesteps,
+        for neuron, states in zip(actor.neurons, trace, strict=True):
+            inside = sum(((s.v - neuron.threshold).abs() < neuron.window).float().mean().item() for s in states)
+            counts = torch.stack([s.spikes for s in states]).sum(0)[0]  # [B, n]
+            figures.append({"in_window": inside / actor.timesteps,
                             "constant": (counts == counts[:1]).all(0).float().mean().item(),
                             "rate": counts.mean().item() / actor.timesteps})
         actions = torch.tanh(actor.pre_action(obs, generator)[0])

@@ -80,16 +80,7 @@ def test_counts_match_real_spikes():
         _, stats = actor.forward_with_stats(obs)
         o = actor.input_spikes(actor.stimulation(obs))  # [1, T, 1, 12]
         direct = o.sum().item() * actor.layers[0].out_features
-        states = [None] * len(actor.layers)
-        spikes_per_layer = [0.0] * len(actor.layers)
-        for t in range(actor.timesteps):
-            x = o[:, t]
-            for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
-                syn = layer(x)
-                if states[i] is None:
-                    states[i] = neuron.initial_state(syn)
-                x, states[i] = neuron.step(syn, states[i])
-                spikes_per_layer[i] += x.sum().item()
+        spikes_per_layer = [sum(s.spikes.sum().item() for s in states) for states in actor.trace(obs)]
     for i in range(len(actor.layers) - 1):
         direct += spikes_per_layer[i] * actor.layers[i + 1].out_features
     assert direct > 0

@@ -361,34 +361,37 @@ class SpikingActor(Actor):
         currents = self.decoder(spikes.reshape(e, t * b, n)).view(e, t, b, -1)
         return voltage_readout(integrator_voltages(currents, self.readout_decay), self.readout)
 
-    def forward_stepwise(self, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Algorithm 1 literally (for ILC-SAN, docs/design.md,
-        'ILC-SAN: order of operations in a timestep'): for each timestep, for each layer,
-        ``W O + b`` (the output layer plus ``J_t`` of its own spikes of step t-1) then the neuron
-        step; the integrator neurons' ``u = decay u + D . O + d`` after each step. The plain
-        reference that :meth:`forward` is tested equal to."""
+    def trace(self, obs: Tensor, generator: torch.Generator | None = None) -> list[list[Any]]:
+        """Algorithm 1 literally (for ILC-SAN, docs/design.md, 'ILC-SAN: order of operations in a
+        timestep'): for each timestep, for each layer, ``W O + b`` (the output layer plus ``J_t``
+        of its own spikes of step t-1) then the neuron step. Returns ``states[l][t]``, the state
+        of layer l's neurons after step t (:class:`~mdcsan.neurons.LIFState` or ``DNState``: its
+        ``spikes`` and ``v`` are ``[E, B, n]``), for analyses that need more than the spikes."""
         self.check_obs(obs)
         inputs = self.input_spikes(self.stimulation(obs), generator)
-        states = [None] * len(self.layers)
-        count: float | Tensor = 0.0
-        o_out, u, voltages = None, 0.0, []
+        states: list[list[Any]] = [[] for _ in self.layers]
         for t in range(self.timesteps):
             o = inputs[:, t]
             for i, (layer, neuron) in enumerate(zip(self.layers, self.neurons, strict=True)):
                 x = layer(o)
                 if i + 1 == len(self.layers) and self.intra is not None:
-                    x = x + self.intra.current(torch.zeros_like(x) if o_out is None else o_out)
-                if states[i] is None:
-                    states[i] = neuron.initial_state(x)  # type: ignore[operator]  # nn.Module attribute
-                o, states[i] = neuron.step(x, states[i])  # type: ignore[operator]  # nn.Module attribute
-            o_out = o
-            count = count + o
-            if self.readout != "rate":
-                u = self.readout_decay * u + self.decoder(o)
-                voltages.append(u)
+                    x = x + self.intra.current(states[i][-1].spikes if t else torch.zeros_like(x))
+                previous = states[i][-1] if t else neuron.initial_state(x)  # type: ignore[operator]  # nn.Module attribute
+                o, state = neuron.step(x, previous)  # type: ignore[operator]  # nn.Module attribute
+                states[i].append(state)
+        return states
+
+    def forward_stepwise(self, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """The actions of :meth:`trace`'s output spikes: their firing rates into the group
+        decoder, or each step's spikes into the integrator neurons, ``u = decay u + D . O + d``.
+        The plain reference that :meth:`forward` is tested equal to."""
+        spikes = [state.spikes for state in self.trace(obs, generator)[-1]]
         if self.readout == "rate":
-            z = self.decoder(count / self.timesteps)
+            z = self.decoder(torch.stack(spikes).sum(0) / self.timesteps)
         else:
+            voltages = [self.decoder(spikes[0])]
+            for o in spikes[1:]:
+                voltages.append(self.readout_decay * voltages[-1] + self.decoder(o))
             z = voltage_readout(torch.stack(voltages, dim=1), self.readout)
         return self.act_limit * torch.tanh(z)
 
