@@ -26,7 +26,6 @@ def public(request, monkeypatch):
 def test_the_private_apis_are_there_on_the_tested_torch():
     """On the torch CI installs every fast path is available, so the tests below compare two paths."""
     assert torch_ops.HAS_FUSED_ADAM and torch_ops.HAS_FOREACH_LERP and torch_ops.HAS_CODE_RENAME
-    assert torch_ops._inductor_options() == torch_ops.INDUCTOR_OPTIONS
     assert torch_ops.public_only is (os.environ.get("MDCSAN_PUBLIC_TORCH", "") == "1")
 
 
@@ -164,26 +163,3 @@ def test_td3_update_on_both_paths(name, monkeypatch):
             assert torch.equal(sa["step"], sb["step"])
             torch.testing.assert_close(sb["exp_avg"], sa["exp_avg"], **ADAM_TOLERANCE)
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], **ADAM_TOLERANCE)
-
-
-@pytest.mark.parametrize("name", ["mdc-san", "ilc-san"])
-def test_compile_static_on_both_paths_equals_eager(name, public):
-    """A spiking actor's forward pass compiled with mdcsan's Inductor options (its intermediates
-    stored rather than recomputed) and with Inductor's defaults gives the eager spikes and actions
-    (float64, 1e-12), and its gradients too."""
-    actor = make_actor(name, 5, 2, seeds=(0, 1), hidden_sizes=(16,), timesteps=4, pop_size=3,
-                       out_pop_size=4).double()
-    obs = torch.randn(2, 7, 5, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
-
-    def loss_and_grads(fn):
-        actor.zero_grad()
-        a, rates = fn(obs)
-        (a ** 2).sum().backward()
-        return a.detach(), rates, [p.grad.clone() for p in actor.parameters()]
-
-    a0, r0, g0 = loss_and_grads(actor.forward_with_stats)
-    a1, r1, g1 = loss_and_grads(torch_ops.compile_static(actor.forward_with_stats))
-    torch.testing.assert_close(a1, a0, rtol=1e-12, atol=1e-12)
-    assert r1.keys() == r0.keys() and all(torch.equal(r1[k], r0[k]) for k in r0)
-    for x, y in zip(g1, g0, strict=True):
-        torch.testing.assert_close(x, y, rtol=1e-10, atol=1e-12)

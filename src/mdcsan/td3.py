@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from .critics import TwinCritic
 from .replay import Batch, RunningNorm
-from .torch_ops import adam_step_, compile_static, lerp_, raise_recompile_limit, with_own_code
+from .torch_ops import adam_step_, lerp_, raise_recompile_limit, with_own_code
 
 PRECISIONS = ("fp32", "bf16-mixed")
 
@@ -167,11 +167,12 @@ class TD3:
         """Compile the gradients of both losses with TorchInductor (static shapes), each as one graph
         of forward and backward pass (:func:`func_gradients`): the target, the actor's neuron
         chains and the critic's layers fuse into a few loops. Same results as the plain update
-        (tested); the first update compiles (seconds with a warm cache, under a minute cold:
-        :func:`~mdcsan.torch_ops.compile_static`)."""
+        (tested); the first update compiles (seconds with a warm cache, minutes cold)."""
         raise_recompile_limit(64)
-        self._critic_grads = torch.no_grad()(compile_static(func_gradients(self.critic, self.critic_loss)))
-        self._actor_grads = torch.no_grad()(compile_static(func_gradients(self.actor, self.actor_loss)))
+        self._critic_grads = torch.no_grad()(
+            torch.compile(func_gradients(self.critic, self.critic_loss), dynamic=False))
+        self._actor_grads = torch.no_grad()(
+            torch.compile(func_gradients(self.actor, self.actor_loss), dynamic=False))
         return self
 
     def critic_loss(self, obs: Tensor, next_obs: Tensor, act: Tensor, rew: Tensor, term: Tensor,

@@ -99,38 +99,6 @@ def _dynamo_config() -> Any:
     return config if isinstance(getattr(config, "recompile_limit", None), int) else None
 
 
-#: TorchInductor's options for mdcsan's compiled functions (the private part of
-#: :func:`compile_static`): a CPU kernel's pointwise intermediate of more than
-#: ``realize_cpu_opcount_threshold`` operations is stored once rather than recomputed inside each
-#: consumer (Inductor's default is 50). The spiking layers' T-step chains, inlined into every
-#: consumer, made loop bodies of hundreds of thousands of operations whose C++ code generation
-#: took most of a cold compilation (benchmarks/README.md, 'Cold compilation').
-INDUCTOR_OPTIONS: dict[str, Any] = {"realize_cpu_opcount_threshold": 10}
-
-
-@functools.cache
-def _inductor_options() -> dict[str, Any]:
-    """:data:`INDUCTOR_OPTIONS`, less those this TorchInductor does not list (looked for once)."""
-    try:
-        from torch._inductor import list_options
-    except ImportError:
-        return {}
-    known = set(list_options())
-    return {k: v for k, v in INDUCTOR_OPTIONS.items() if k in known}
-
-
-def compile_static(fn: F) -> F:
-    """``fn`` compiled by TorchInductor for static shapes (``torch.compile(fn, dynamic=False)``):
-    the same results, recompiled for each new shape.
-
-    Fast path: with :data:`INDUCTOR_OPTIONS`, whose stored intermediates cut the cold compilation
-    of a spiking actor's update by about 3x. Fallback: Inductor's default options; the same
-    computation, compiled more slowly. Compiled code agrees with eager code within float rounding
-    on either path (tests/test_torch_ops.py, tests/test_td3.py)."""
-    options = {} if public_only else _inductor_options()
-    return torch.compile(fn, dynamic=False, options=options or None)  # type: ignore[return-value]
-
-
 def raise_recompile_limit(at_least: int) -> None:
     """Let ``torch.compile`` keep at least ``at_least`` compiled graphs per function before it
     stops compiling it and runs it eagerly.

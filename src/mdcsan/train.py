@@ -45,7 +45,6 @@ from .evaluate import Evaluator, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
-from .torch_ops import compile_static
 from .workers import run_workers
 
 __all__ = ["DiskFullError", "NonFiniteError", "Trainer", "prepare_run", "read_checkpoint"]
@@ -101,7 +100,7 @@ class Trainer:
         self.policy = self.actor.forward_with_stats
         if cfg.use_fused():
             self.td3.compile()
-            self.policy = compile_static(self.actor.forward_with_stats)
+            self.policy = torch.compile(self.actor.forward_with_stats, dynamic=False)
         self.step = 0
         self.elapsed = 0.0
         self.last_eval: float | None = None
@@ -212,8 +211,8 @@ class Trainer:
         t0, s0 = time.perf_counter(), self.step
         t_log, s_log = t0, self.step
         if cfg.use_fused():
-            note = ("--fused: the first update, acting and evaluation steps compile (under a minute with a "
-                    "cold compilation cache, seconds after)")
+            note = ("--fused: the first update, acting and evaluation steps compile (minutes with a cold "
+                    "compilation cache, seconds after)")
             self.log(note)
             if cfg.progress:
                 print(note, file=sys.stderr)
