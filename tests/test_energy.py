@@ -127,6 +127,16 @@ def test_energy_table_uses_last_evaluation(tmp_path):
     assert list(r) == list(energy.TABLE_FIELDS)
 
 
+def test_energy_table_until_takes_the_last_evaluation_before_it(tmp_path):
+    run = write_run(tmp_path / "run")
+    rows = energy_table(run, until=1999)
+    # every rate 0.9 at step 1000: 18 input spikes * 3 + 13.5 hidden spikes * 2 = 81 AC per seed
+    assert [(r["seed"], r["step"]) for r in rows] == [(0, 1000), (1, 1000)]
+    assert [r["ac"] for r in rows] == pytest.approx([81.0, 81.0])
+    with pytest.raises(UserError, match="at or before step 999"):
+        energy_table(run, until=999)
+
+
 def parse(argv):
     parser = argparse.ArgumentParser(prog="mdcsan")
     energy.add_parser(parser.add_subparsers(dest="command"))
@@ -150,6 +160,9 @@ def test_energy_command_json(tmp_path, capsys):
     assert args.func(args) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["seed"] for r in rows] == [0, 1]
+    args = parse(["energy", str(tmp_path / "run"), "--json", "--until", "1500"])
+    assert args.func(args) == 0
+    assert [r["step"] for r in json.loads(capsys.readouterr().out)] == [1000, 1000]
 
 
 @pytest.mark.parametrize("make, message", [

@@ -190,3 +190,23 @@ def test_a_protocol_is_named_once_with_what_differs_from_it(tmp_path):
     (run / "config.json").write_text(json.dumps({**config, "protocol": "popsan", "update_start": 1000,
                                                  "update_every": 50, "norm_every": 50, "obs_norm": "none"}))
     assert load_run(run).configuration == "lif-san (coding=pop-det, obs_norm=none, protocol=popsan)"
+
+
+def test_until_compares_runs_at_one_budget(runs, tmp_path):
+    # --until 20000 drops mdc-san's 30000 and 40000: averages 200, 350 -> max 350 at 20000; finals
+    # seed 0 300, seed 1 300 (its 20000 cell is empty), seed 2 400 -> IQM (n=3, no cut) 333.33
+    table = read_table(make_report(runs, tmp_path / "out", until=20000)["table_csv"])
+    mdc = table[("Hopper-v5", "mdc-san")]
+    assert float(mdc["max_avg_return"]) == pytest.approx(350.0) and mdc["max_avg_step"] == "20000"
+    assert float(mdc["final_iqm"]) == pytest.approx(1000 / 3)
+    assert (mdc["final_step_min"], mdc["final_step_max"]) == ("10000", "20000")
+    assert float(table[("Walker2d-v5", "lif-san (coding=pop-det)")]["max_avg_return"]) == 30.0
+    with pytest.raises(UserError, match="no evaluation at or before step 5000"):
+        make_report(runs, tmp_path / "early", until=5000)
+    with pytest.raises(UserError, match="--until"):
+        make_report(runs, tmp_path / "zero", until=0)
+    parser = argparse.ArgumentParser(prog="mdcsan")
+    report.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["report", *map(str, runs), "--out", str(tmp_path / "cli"), "--until", "20000"])
+    assert args.func(args) == 0
+    assert read_table(tmp_path / "cli" / "table.csv")[("Hopper-v5", "mdc-san")]["max_avg_step"] == "20000"

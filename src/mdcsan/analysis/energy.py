@@ -169,8 +169,10 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
     }
 
 
-def _last_rates(path: Path, seeds: Sequence[int]) -> dict[int, tuple[int, dict[str, float]]]:
-    """``{seed: (last evaluation step, {layer: rate})}`` from a ``seed,step,layer,rate`` CSV."""
+def _last_rates(path: Path, seeds: Sequence[int],
+                until: int | None = None) -> dict[int, tuple[int, dict[str, float]]]:
+    """``{seed: (last evaluation step, {layer: rate})}`` from a ``seed,step,layer,rate`` CSV; with
+    ``until``, the last evaluation at or before that step."""
     if not path.is_file():
         raise UserError(f"no {path.name} in {path.parent}: firing rates are written at each evaluation; "
                         "let the run reach its first evaluation")
@@ -186,19 +188,22 @@ def _last_rates(path: Path, seeds: Sequence[int]) -> dict[int, tuple[int, dict[s
                 seed, step, rate = int(row["seed"]), int(row["step"]), float(row["rate"])
             except (TypeError, ValueError) as err:
                 raise UserError(f"{path}, line {line}: cannot read {row} ({err}); fix or delete that line") from err
-            by_seed.setdefault(seed, {}).setdefault(step, {})[row["layer"]] = rate
+            if until is None or step <= until:
+                by_seed.setdefault(seed, {}).setdefault(step, {})[row["layer"]] = rate
     absent_seeds = [s for s in seeds if s not in by_seed]
     if absent_seeds:
-        raise UserError(f"{path} has no firing rates for seed(s) {', '.join(map(str, absent_seeds))} of the run; "
-                        "let the run reach its first evaluation")
+        when = "" if until is None else f" at or before step {until}"
+        raise UserError(f"{path} has no firing rates{when} for seed(s) {', '.join(map(str, absent_seeds))} of the "
+                        "run; let the run reach its first evaluation")
     return {s: (max(by_seed[s]), by_seed[s][max(by_seed[s])]) for s in seeds}
 
 
-def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
+def energy_table(run_dir: str | Path, until: int | None = None) -> list[dict[str, Any]]:
     """One row per seed of a spiking run: the operations and energy per action of its policy at the
-    last evaluation step (from ``firing_rates.csv``), beside those of ``dan`` and ``pop-dan`` of the
-    same task sizes, hidden sizes and population sizes. Columns: :data:`TABLE_FIELDS`
-    (``*_over_actor``: energy of that MLP divided by the spiking actor's)."""
+    last evaluation step (at or before ``until`` when given; from ``firing_rates.csv``), beside
+    those of ``dan`` and ``pop-dan`` of the same task sizes, hidden sizes and population sizes.
+    Columns: :data:`TABLE_FIELDS` (``*_over_actor``: energy of that MLP divided by the spiking
+    actor's)."""
     run_dir = Path(run_dir)
     config = read_record(run_dir, ("actor", "seeds", "obs_dim", "act_dim"))
     name, options = config["actor"], dict(config.get("actor_options") or {})
@@ -215,7 +220,8 @@ def energy_table(run_dir: str | Path) -> list[dict[str, Any]]:
     pop_dan = actor_ops(make_actor("pop-dan", obs_dim, act_dim, hidden_sizes=hidden,
                                    pop_size=actor.options["pop_size"], out_pop_size=actor.options["out_pop_size"]))
     rows = []
-    for seed, (step, rates) in _last_rates(run_dir / "firing_rates.csv", [int(s) for s in config["seeds"]]).items():
+    last = _last_rates(run_dir / "firing_rates.csv", [int(s) for s in config["seeds"]], until)
+    for seed, (step, rates) in last.items():
         ops = actor_ops(actor, rates)
         row: dict[str, Any] = {"seed": seed, "step": step, "coding": actor.coding}
         row.update({f"rate_{layer}": rates.get(layer)
@@ -280,7 +286,7 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``mdcsan energy RUN_DIR [--out DIR] [--json]``."""
+    """Register ``mdcsan energy RUN_DIR [--out DIR] [--json] [--until STEP]``."""
     p = subparsers.add_parser(
         "energy", help="synaptic operations and energy per action of a spiking run, against dan and pop-dan",
         description="Count the operations per action of each seed's policy from the firing rates of the "
@@ -290,12 +296,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a spiking run folder written by `mdcsan train`")
     p.add_argument("--out", metavar="DIR", type=Path, help="write energy.csv and energy.png into DIR")
     p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a text table")
+    p.add_argument("--until", type=int, metavar="STEP",
+                   help="the firing rates of the last evaluation at or before STEP (default: the last one)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """The ``energy`` subcommand: print the table, and write CSV and figure with ``--out``."""
-    rows = energy_table(args.run_dir)
+    rows = energy_table(args.run_dir, args.until)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         write_csv(rows, args.out / "energy.csv")

@@ -9,6 +9,9 @@ Statistics (see :mod:`mdcsan.analysis.stats`): the curve and the Table 1 number 
 step average the seeds evaluated at that step; NaN returns are dropped; the table number is the
 maximum of the raw (unsmoothed) seed average; the final return of a seed is its return at its last
 evaluation, summarised by the IQM over seeds with a 95% percentile-bootstrap interval.
+``until`` (``--until``) keeps only the evaluations at steps up to it, so that runs of different
+lengths compare at one budget (the first 100k steps of a 300k run beside 100k runs): every number,
+the energy table's firing rates included, is then what a run stopped at that step would give.
 
 Figures use matplotlib's object API (``Figure``, no pyplot), rendered to PNG by the Agg backend.
 """
@@ -88,9 +91,9 @@ def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
     return f"{actor} ({', '.join(f'{k}={_format_option(differ[k])}' for k in names)})"
 
 
-def load_run(run_dir: Path) -> Run:
-    """Read a run folder's ``config.json`` and ``evaluations.csv``; any problem raises
-    :class:`UserError` naming the folder."""
+def load_run(run_dir: Path, until: int | None = None) -> Run:
+    """Read a run folder's ``config.json`` and ``evaluations.csv`` (only the evaluations at steps
+    up to ``until`` when given); any problem raises :class:`UserError` naming the folder."""
     run_dir = Path(run_dir)
     if not run_dir.exists():
         raise UserError(f"run folder {run_dir} does not exist")
@@ -104,6 +107,11 @@ def load_run(run_dir: Path) -> Run:
     if not isinstance(options, dict):
         raise UserError(f"'actor_options' in {config_path} must be a JSON object")
     evaluations = _read_evaluations(run_dir, config.get("seeds"))
+    if until is not None:
+        evaluations = [e for e in evaluations if e["step"] <= until]
+        if not evaluations:
+            raise UserError(f"{run_dir} has no evaluation at or before step {until} (--until); "
+                            f"raise --until or leave the folder out")
     # a --protocol's preset counts as the default of the conventions it sets: the label names the
     # protocol and only what differs from it
     baseline = {**dataclasses.asdict(TrainConfig()),
@@ -119,13 +127,15 @@ def load_run(run_dir: Path) -> Run:
                evaluations, start_steps)
 
 
-def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -> dict[str, Any]:
+def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
+                until: int | None = None) -> dict[str, Any]:
     """Write learning curves (one PNG per task), ``table.md`` and ``table.csv`` into ``out``.
 
     Args:
         run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
         out: output folder, created if needed.
         smooth: width, in evaluations, of the centred moving average applied to each curve (1: none).
+        until: when given, only the evaluations (and firing rates) at steps up to it count.
 
     Returns:
         ``{"figures": {task: path}, "table_md": path, "table_csv": path, "rows": [table row dicts],
@@ -136,11 +146,13 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -
         raise UserError(f"--smooth must be at least 1 (1 means no smoothing), got {smooth}")
     if not run_dirs:
         raise UserError("give at least one run folder")
+    if until is not None and until < 1:
+        raise UserError(f"--until must be a step count of at least 1, got {until}")
     resolved = [Path(d).resolve() for d in run_dirs]
     for i, d in enumerate(resolved):
         if d in resolved[:i]:
             raise UserError(f"run folder {run_dirs[i]} is given twice")
-    groups = _merge([load_run(Path(d)) for d in run_dirs])
+    groups = _merge([load_run(Path(d), until) for d in run_dirs])
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
@@ -160,9 +172,9 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH) -
     written["energy"] = []
     for d in run_dirs:
         if _has_firing_rates(Path(d)):
-            run = load_run(Path(d))
+            run = load_run(Path(d), until)
             stem = out / f"energy_{_file_safe(run.task)}_{_file_safe(run.configuration)}"
-            rows_e = energy.energy_table(d)
+            rows_e = energy.energy_table(d, until)
             energy.write_csv(rows_e, stem.with_suffix(".csv"))
             energy.plot(rows_e, stem.with_suffix(".png"))
             written["energy"] += [stem.with_suffix(".csv"), stem.with_suffix(".png")]
@@ -190,13 +202,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--smooth", type=int, default=DEFAULT_SMOOTH, metavar="N",
                         help=f"centred moving average over N evaluations for the curves, 1 for none "
                         f"(default {DEFAULT_SMOOTH}); the table is never smoothed")
+    parser.add_argument("--until", type=int, metavar="STEP",
+                        help="use only the evaluations at steps up to STEP, to compare runs of different lengths "
+                        "at one budget (e.g. the first 100000 steps of 300000-step runs); default: all")
     parser.set_defaults(func=run)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan report`` from parsed arguments; prints what it wrote."""
-    written = make_report(args.run_dirs, args.out, args.smooth)
+    written = make_report(args.run_dirs, args.out, args.smooth, args.until)
     for path in written["figures"].values():
         print(path)
     print(written["table_md"])
