@@ -230,6 +230,17 @@ def test_popsan_protocol_sets_its_conventions_beneath_the_flags_given(tmp_path):
     assert json.loads((dan / "config.json").read_text())["update_start"] == 1000
 
 
+def test_popsan_protocol_trains_in_fp32_where_a_long_run_would_take_bf16():
+    from mdcsan.config import LONG_RUN_STEPS, machine_settings, resolve_config
+    given = {"actor": "lif-san", "seeds": [0, 1], "total_steps": LONG_RUN_STEPS}
+    plain, _ = machine_settings(resolve_config(given, None), cores=2, bf16_unit="amx_bf16")
+    popsan, _ = machine_settings(resolve_config({**given, "protocol": "popsan"}, None), cores=2, bf16_unit="amx_bf16")
+    assert (plain.precision, popsan.precision) == ("bf16-mixed", "fp32")
+    asked, _ = machine_settings(resolve_config({**given, "protocol": "popsan", "precision": "bf16-mixed"}, None),
+                                cores=2, bf16_unit="amx_bf16")
+    assert asked.precision == "bf16-mixed"  # beneath any flag given
+
+
 def test_grids_take_the_protocol_and_the_conventions():
     from mdcsan.config import train_flags
     from mdcsan.experiment import expand_grid

@@ -47,7 +47,8 @@ RECORD_DEFAULTS: dict[str, Any] = {"obs_norm": "clip", "workers": 1}
 #: 50 steps, observation statistics of the pre-step observations merged every 50 steps, clipped
 #: normalisation, and for spiking actors its pop-det threshold 0.999.
 PROTOCOLS: dict[str, dict[str, Any]] = {
-    "popsan": {"update_start": 1000, "update_every": 50, "norm_every": 50, "obs_norm": "clip"},
+    # PopSAN trained in float32; without the preset a long CPU run may take bf16-mixed
+    "popsan": {"update_start": 1000, "update_every": 50, "norm_every": 50, "obs_norm": "clip", "precision": "fp32"},
 }
 #: What a preset sets for spiking actors only.
 SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
