@@ -42,3 +42,17 @@ def test_bench_processes_split_the_seeds(capsys):
 def test_bench_processes_need_a_seed_each(capsys):
     assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--workers", "3"]) != 0
     assert "--workers must be between 1 and the number of seeds (2)" in capsys.readouterr().err
+
+
+def test_bench_takes_a_spiking_actors_coding_and_neuron(capsys):
+    assert main(["bench", "--env", "Hopper-v5", "--actor", "lif-san", "--coding", "pop-det", "--seeds", "0",
+                 "--steps", "10", "--warmup", "100", "--no-fused", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["actor"], r["coding"], r["neuron"]) == ("lif-san", "pop-det", "lif")
+    assert main(["bench", "--env", "Hopper-v5", "--actor", "mdc-san", "--neuron", "lif", "--seeds", "0",
+                 "--steps", "10", "--warmup", "100", "--no-fused", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["coding"], r["neuron"]) == ("pop", "lif")
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "--steps", "10",
+                 "--warmup", "100", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["coding"] is None

@@ -30,8 +30,8 @@ from .train import Trainer, prepare_run
 #: The seeds ``mdcsan bench`` trains together unless told otherwise.
 DEFAULT_SEEDS = tuple(range(10))
 #: The training settings ``mdcsan bench`` takes, as flags of ``mdcsan train``.
-BENCHED = ("env", "actor", "seeds", "batch_size", "buffer_size", "eval_episodes", "device", "precision", "fused",
-           "workers")
+BENCHED = ("env", "actor", "coding", "neuron", "seeds", "batch_size", "buffer_size", "eval_episodes", "device",
+           "precision", "fused", "workers")
 #: Where ``mdcsan bench``'s defaults differ from training's.
 BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
@@ -39,18 +39,19 @@ BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes":
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[int] = DEFAULT_SEEDS,
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
-              buffer_size: int = TrainConfig.buffer_size,
+              buffer_size: int = TrainConfig.buffer_size, coding: str | None = None, neuron: str | None = None,
               ready: Callable[[], object] | None = None) -> dict[str, Any]:
     """Measure ``steps`` training steps of ``seeds`` trained together after ``warmup`` random
     steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
     called between the warm-up and the timed steps. The replay store has training's capacity
     unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
-    flat dict of figures (see ``mdcsan bench --help``)."""
+    flat dict of figures (see ``mdcsan bench --help``). ``coding`` and ``neuron``: a spiking actor's
+    (None: the actor's own)."""
     if not seeds or steps < 1 or warmup < batch_size:
         raise UserError(f"need at least one seed, --steps >= 1 and --warmup >= the batch size ({batch_size})")
     if threads:
         torch.set_num_threads(threads)
-    cfg = TrainConfig(env=env, actor=actor, seeds=list(seeds),
+    cfg = TrainConfig(env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
                       total_steps=10 ** 9, eval_every=10 ** 9,
                       eval_episodes=eval_episodes, start_steps=warmup, batch_size=batch_size,
                       buffer_size=buffer_size, device=device, progress=False, fused=fused,
@@ -112,7 +113,8 @@ def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], obje
     e = len(cfg.seeds)
     per_seed = steps / train_s
     return {
-        "env": cfg.env, "actor": cfg.actor, "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
+        "env": cfg.env, "actor": cfg.actor, "coding": trainer.actor.options.get("coding"),
+        "neuron": trainer.actor.options.get("neuron"), "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
         "steps": steps, "device": cfg.device,
         "fused": cfg.use_fused(),
         "precision": cfg.precision, "batch_size": cfg.batch_size, "buffer_size": cfg.buffer_size,
