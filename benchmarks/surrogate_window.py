@@ -23,9 +23,9 @@ from mdcsan.runs import Policy, load_policy, policy_seeds
 
 
 def visited_states(policy: Policy, steps: int, seed: int = 0) -> np.ndarray:
-    """``[steps, obs_dim]`` raw observations of noise-free rollouts of ``policy`` (a Poisson-coded
-    actor draws its spikes from torch's global generator, seeded here with ``seed``)."""
-    torch.manual_seed(seed)
+    """``[steps, obs_dim]`` raw observations of noise-free rollouts of ``policy`` from a reset with
+    ``seed`` (a Poisson-coded actor draws its spikes from the policy's own seeded generator, so the
+    rollouts repeat)."""
     env = gym.make(policy.env_id)
     obs, _ = env.reset(seed=seed)
     out = []

@@ -33,3 +33,36 @@ def test_vectorised_evaluation_equals_one_episode_at_a_time():
                 ret, length, done = ret + r, length + 1, term or trunc
             assert batched["returns"][i, k] == ret and batched["lengths"][i, k] == length
     assert len(np.unique(batched["lengths"])) > 1
+
+
+def test_a_policy_with_random_input_spikes_repeats_its_evaluation():
+    """`mdcsan eval` of a Poisson-coded run gives the same numbers every time: each loaded policy
+    draws its input spikes from its own generator, seeded with its seed, not from torch's global
+    one; its draws still differ from step to step."""
+    import torch
+
+    from mdcsan.actors import make_actor
+    from mdcsan.evaluate import policies_act, summarize
+    from mdcsan.runs import Policy
+
+    def policy(seed):
+        torch.manual_seed(0)  # the same weights for both seeds; only the generators differ
+        actor = make_actor("lif-san", 11, 3, 1.0, (seed,), coding="pop-poi", hidden_sizes=[16])
+        return Policy(actor, np.zeros(11), np.ones(11), -np.ones(3), np.ones(3), "Hopper-v5", seed, 3.0, 1e-8)
+
+    obs = np.random.default_rng(1).normal(size=(64, 11))
+    first, again = policy(0), policy(0)
+    torch.manual_seed(123)
+    a = [first.act(obs) for _ in range(2)]
+    torch.manual_seed(456)  # the global generator plays no part
+    assert all(np.array_equal(x, again.act(obs)) for x in a)
+    assert not np.array_equal(a[0], a[1]) and not np.array_equal(a[0], policy(1).act(obs))
+
+    def evaluate():
+        evaluator = Evaluator("Hopper-v5", 1, 2)
+        try:
+            return summarize(evaluator.run(policies_act([policy(0)])))["return_mean"]
+        finally:
+            evaluator.close()
+
+    assert np.array_equal(evaluate(), evaluate())

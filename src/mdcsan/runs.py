@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .actors import Actor, make_actor
+from .actors import Actor, SpikingActor, make_actor
 from .envs import to_bounds
 from .errors import UserError
 from .replay import ReplayStore
@@ -297,7 +297,10 @@ class Policy:
 
     ``act(obs)``: ``obs`` ``[obs_dim]`` or ``[B, obs_dim]`` -> actions ``[act_dim]`` or
     ``[B, act_dim]`` within the task's bounds. Observation normalisation (``obs_norm``, as in
-    training: ``clip``, ``running`` or ``none``) is applied inside.
+    training: ``clip``, ``running`` or ``none``) is applied inside. A spiking actor with random
+    input spikes (``pop-poi``, ``pop-uni``, ``poi``) draws them from the policy's own generator,
+    seeded with its ``seed``: a freshly loaded policy acts the same on the same observations, so
+    `mdcsan eval` repeats its numbers.
     """
 
     def __init__(self, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
@@ -310,6 +313,7 @@ class Policy:
         self.inv_std = (1.0 / np.sqrt(np.asarray(obs_var, dtype=np.float64) + eps)).astype(np.float32)
         self.act_low, self.act_high = np.asarray(act_low), np.asarray(act_high)
         self.clip, self.obs_norm = clip, obs_norm
+        self.generator = torch.Generator().manual_seed(seed)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """What the actor sees of raw observations ``[B, obs_dim]`` (float32)."""
@@ -326,7 +330,10 @@ class Policy:
             raise ValueError(f"expected an observation of shape [{self.obs_dim}] or [B, {self.obs_dim}], "
                              f"got {list(obs.shape)}")
         with torch.no_grad():
-            a = self.actor(torch.from_numpy(self.normalize(batch)).unsqueeze(0))[0].numpy()
+            x = torch.from_numpy(self.normalize(batch)).unsqueeze(0)
+            out = self.actor.forward_with_stats(x, self.generator)[0] if isinstance(self.actor, SpikingActor) \
+                else self.actor(x)
+            a = out[0].numpy()
         a = to_bounds(a.astype(np.float64) / self.actor.act_limit, self.act_low, self.act_high)
         return a[0] if single else a
 
