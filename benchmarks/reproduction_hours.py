@@ -32,6 +32,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from mdcsan.config import train_flags
 from mdcsan.experiment import expand_grid, load_grid
 from mdcsan.experiment.grid import Configuration
 
@@ -41,13 +42,9 @@ EPISODE_STEPS = 1000
 
 def bench_command(c: Configuration, steps: int, warmup: int) -> list[str]:
     """The `mdcsan bench` command measuring configuration ``c`` with bench's speed choices."""
-    t = c.train
-    cmd = ["mdcsan", "bench", "--env", t.env, "--actor", t.actor, "--seeds", *map(str, t.seeds),
-           "--eval-episodes", str(t.eval_episodes), "--steps", str(steps), "--warmup", str(warmup), "--json"]
-    for flag, value in (("--coding", t.coding), ("--neuron", t.neuron)):
-        if value is not None:
-            cmd += [flag, value]
-    return cmd
+    # bench's own default evaluation is 2 episodes, so the grid's count is always given
+    return ["mdcsan", "bench", *train_flags(c.train, ["env", "actor", "coding", "neuron", "seeds"]),
+            "--eval-episodes", str(c.train.eval_episodes), "--steps", str(steps), "--warmup", str(warmup), "--json"]
 
 
 def measure(args: argparse.Namespace) -> int:
