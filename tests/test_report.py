@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from mdcsan.analysis import report
+from mdcsan.analysis import published, report
 from mdcsan.analysis.report import configuration_label, load_run, make_report
 from mdcsan.errors import UserError
 
@@ -210,3 +210,50 @@ def test_until_compares_runs_at_one_budget(runs, tmp_path):
     args = parser.parse_args(["report", *map(str, runs), "--out", str(tmp_path / "cli"), "--until", "20000"])
     assert args.func(args) == 0
     assert read_table(tmp_path / "cli" / "table.csv")[("Hopper-v5", "mdc-san")]["max_avg_step"] == "20000"
+
+
+def test_published_numbers_and_the_papers_orderings_beside_ours(runs, tmp_path):
+    md = make_report(runs, tmp_path / "out")["table_md"].read_text()
+    beside = md.split("## Beside the published numbers")[1].split("## The paper's orderings")[0]
+    # ours at the last evaluation's step; the paper (Hopper: DAN 3396, MDC-SAN 3636) and the re-run
+    # (TD3 3410, MDC-SAN 3446, PopSAN 3307 on Walker2d; no paper number for the LIF actor)
+    assert "| Hopper-v5 | dan | 20k | 70.0 | 70.0 [60.0, 80.0] | 3396 | 3410 |" in beside
+    assert "| Hopper-v5 | mdc-san | 30k | 550.0 | 466.7 [" in beside and "| 3636 | 3446 |" in beside
+    assert "| Walker2d-v5 | lif-san (coding=pop-det) | 30k | 30.0 | 20.0 [20.0, 20.0] | – | 3307 |" in beside
+    # mdc-san's last evaluation is at 30k, dan's at 20k: no ordering compares different budgets
+    assert "## The paper's orderings" not in md
+    md = make_report(runs, tmp_path / "at-20k", until=20000)["table_md"].read_text()
+    orderings = md.split("## The paper's orderings at this budget")[1]
+    # at 20k only MDC-SAN above DAN can be checked (no pop-dan; no mdc-san on Walker2d): mdc-san's seed
+    # averages 200, 350 and finals 300, 300, 400 against dan's 70 and 60-80
+    rows = [line for line in orderings.splitlines() if line.startswith(("| Hopper", "| Walker"))]
+    assert len(rows) == 1
+    assert rows[0].startswith("| Hopper-v5 | Fig. 3, Table 1 | mdc-san | dan | holds: 350.0 vs 70.0 "
+                              "| holds, intervals apart: 333.3 [")
+
+
+def test_orderings_compare_only_runs_of_the_same_conventions(tmp_path):
+    a = write_run(tmp_path / "a", "Hopper-v5", "mdc-san", [0], [(0, 10000, "500")])
+    (a / "config.json").write_text(json.dumps({**json.loads((a / "config.json").read_text()), "obs_norm": "clip"}))
+    b = write_run(tmp_path / "b", "Hopper-v5", "dan", [0], [(0, 10000, "100")])
+    md = make_report([a, b], tmp_path / "out")["table_md"].read_text()
+    assert "## Beside the published numbers" in md and "## The paper's orderings" not in md
+    c = write_run(tmp_path / "c", "Hopper-v5", "mdc-san", [0], [(0, 10000, "50")])
+    md = make_report([a, b, c], tmp_path / "out2")["table_md"].read_text()
+    assert "| Hopper-v5 | Fig. 3, Table 1 | mdc-san | dan | reversed: 50.0 vs 100.0 | reversed, intervals apart" in md
+    assert "mdc-san (obs_norm=clip) | dan |" not in md
+
+
+def test_an_ordering_verdict_reads_the_intervals():
+    def row(best, final, low, high):
+        return {"max_avg_return": best, "final_iqm": final, "final_ci_low": low, "final_ci_high": high}
+
+    verdict = published.ordering_verdict
+    assert verdict(row(10, 5, 4, 6), row(8, 2, 1, 3)) == {"table_1": "holds", "final": "holds, intervals apart"}
+    assert verdict(row(10, 5, 2, 6), row(8, 3, 1, 4))["final"] == "holds, intervals overlap"
+    assert verdict(row(7, 3, 1, 4), row(8, 5, 2, 6)) == {"table_1": "reversed", "final": "reversed, intervals overlap"}
+    assert verdict(row(7, 2, 1, 3), row(8, 5, 4, 6))["final"] == "reversed, intervals apart"
+    assert verdict(row(8, 5, 4, 6), row(8, 5, 4, 6)) == {"table_1": "tied", "final": "tied"}
+    assert verdict(row(math.nan, math.nan, math.nan, math.nan), row(8, 5, 4, 6)) == \
+        {"table_1": "no data", "final": "no data"}
+    assert published.task_family("HalfCheetah-v5") == "HalfCheetah"

@@ -9,6 +9,9 @@ Statistics (see :mod:`mdcsan.analysis.stats`): the curve and the Table 1 number 
 step average the seeds evaluated at that step; NaN returns are dropped; the table number is the
 maximum of the raw (unsmoothed) seed average; the final return of a seed is its return at its last
 evaluation, summarised by the IQM over seeds with a 95% percentile-bootstrap interval.
+Below Table 1, ``table.md`` sets our rows beside the published tables (the paper's Table 1 and an
+independent re-run, :mod:`mdcsan.analysis.published`) and checks the paper's orderings (MDC-SAN
+above Pop-DAN above DAN, DN above LIF) task by task on the rows present.
 ``until`` (``--until``) keeps only the evaluations at steps up to it, so that runs of different
 lengths compare at one budget (the first 100k steps of a 300k run beside 100k runs): every number,
 the energy table's firing rates included, is then what a run stopped at that step would give.
@@ -36,7 +39,7 @@ from matplotlib.ticker import FuncFormatter
 from ..actors import ACTORS, default_options
 from ..config import TrainConfig, read_record, with_protocol
 from ..errors import UserError
-from . import energy
+from . import energy, published
 from .stats import (
     final_returns,
     iqm,
@@ -69,8 +72,9 @@ TABLE_COLUMNS = (
 @dataclass(frozen=True)
 class Run:
     """One run folder: its task, configuration label, evaluations (one dict per row, keys
-    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)) and the steps of
-    its random phase."""
+    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)), the steps of
+    its random phase and the training conventions that differ from the defaults (as in the label,
+    e.g. ``"obs_norm=clip"``; empty for none)."""
 
     path: Path
     task: str
@@ -78,6 +82,7 @@ class Run:
     configuration: str
     evaluations: list[dict[str, Any]]
     start_steps: int
+    conventions: str = ""
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -123,13 +128,15 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     if not isinstance(start_steps, int):
         raise UserError(f"'start_steps' in {config_path} must be a whole number")
     label = configuration_label(config["actor"], {**options, **conventions})
-    return Run(run_dir, config["env"], config["actor"], label,
-               evaluations, start_steps)
+    return Run(run_dir, config["env"], config["actor"], label, evaluations, start_steps,
+               ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)))
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
                 until: int | None = None) -> dict[str, Any]:
-    """Write learning curves (one PNG per task), ``table.md`` and ``table.csv`` into ``out``.
+    """Write learning curves (one PNG per task), ``table.md`` (Table 1, then the published numbers
+    beside ours and the paper's orderings checked, where the runs' actors and tasks have them) and
+    ``table.csv`` (Table 1) into ``out``.
 
     Args:
         run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
@@ -194,7 +201,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="learning curves and Table 1 from run folders",
         description="Learning curves per task (mean over seeds with a band of half a standard deviation) and "
         "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
-        "95% bootstrap CI). Folders of the same task and configuration are merged.",
+        "95% bootstrap CI), set beside the paper's Table 1 and an independent re-run (both at 1M steps), with the "
+        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task. Folders of the "
+        "same task and configuration are merged.",
     )
     parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
                         help="run folders written by `mdcsan train`")
@@ -297,7 +306,7 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
         "after_start_iqm": iqm(area), "after_start_ci_low": area_low, "after_start_ci_high": area_high,
         "n_seeds": len(final),
         "final_step_min": min(final_steps, default=None), "final_step_max": max(final_steps, default=None),
-        "runs": ";".join(str(r.path) for r in runs),
+        "runs": ";".join(str(r.path) for r in runs), "conventions": runs[0].conventions,
     }
 
 
@@ -372,7 +381,6 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
         if r["task"] in several and r["max_avg_return"] == best_per_task[r["task"]]:
             best = f"**{best}**"
         at = "–" if r["max_avg_step"] is None else f"{r['max_avg_step']} ({r['max_avg_seeds']}/{r['n_seeds']})"
-        final = f"{_fmt(r['final_iqm'])} [{_fmt(r['final_ci_low'])}, {_fmt(r['final_ci_high'])}]"
         area = f"{_fmt(r['after_start_iqm'])} [{_fmt(r['after_start_ci_low'])}, {_fmt(r['after_start_ci_high'])}]"
         if r["final_step_min"] is None:
             steps = "–"
@@ -380,9 +388,67 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
             steps = str(r["final_step_min"])
         else:
             steps = f"{r['final_step_min']}–{r['final_step_max']}"
-        lines.append(f"| {r['task']} | {r['configuration']} | {best} | {at} | {final} | {area} | {r['n_seeds']} "
-                     f"| {steps} |")
-    return "\n".join(lines) + "\n"
+        lines.append(f"| {r['task']} | {r['configuration']} | {best} | {at} | {_fmt_final(r)} | {area} "
+                     f"| {r['n_seeds']} | {steps} |")
+    return "\n".join(lines + _published_markdown(rows) + _orderings_markdown(rows)) + "\n"
+
+
+def _fmt_final(row: Mapping[str, Any]) -> str:
+    return f"{_fmt(row['final_iqm'])} [{_fmt(row['final_ci_low'])}, {_fmt(row['final_ci_high'])}]"
+
+
+def _published_markdown(rows: list[dict[str, Any]]) -> list[str]:
+    """The section setting our rows beside the published tables (none when no row's actor and task
+    has a published number)."""
+    beside = published.published_rows(rows)
+    if not beside:
+        return []
+    sources = published.PUBLISHED
+    lines = [
+        "",
+        "## Beside the published numbers",
+        "",
+        ("Ours are at the budget in **our steps** (the step of the last evaluation), the published ones at theirs. "
+         "Published: " + "; ".join(f"**{t.source}**: {t.setting}" for t in sources) + ". Their actor names: "
+         + "; ".join(f"{t.source}: " + ", ".join(f"{ours} = {theirs}" for ours, theirs in t.names.items())
+                     for t in sources) + "."),
+        "",
+        "| task | configuration | our steps | ours: max avg return | ours: final return IQM [95% CI] | "
+        + " | ".join(t.source for t in sources) + " |",
+        "| --- | --- | ---: | ---: | ---: | " + " | ".join("---:" for _ in sources) + " |",
+    ]
+    for r in beside:
+        steps = "–" if r["final_step_max"] is None else _format_steps(r["final_step_max"], 0)
+        theirs = " | ".join("–" if math.isnan(r[t.source]) else f"{r[t.source]:.0f}" for t in sources)
+        lines.append(f"| {r['task']} | {r['configuration']} | {steps} | {_fmt(r['max_avg_return'])} "
+                     f"| {_fmt_final(r)} | {theirs} |")
+    return lines
+
+
+def _orderings_markdown(rows: list[dict[str, Any]]) -> list[str]:
+    """The section checking the paper's orderings on our rows (none when no pair is present)."""
+    checks = published.orderings(rows)
+    if not checks:
+        return []
+    by_label = {(r["task"], r["configuration"]): r for r in rows}
+    lines = [
+        "",
+        "## The paper's orderings at this budget",
+        "",
+        ("Each claim \"higher above lower\", task by task, between configurations trained with the same conventions "
+         "and evaluated last at the same step: on Table 1's number (a point estimate) and on the final return's IQM, "
+         "whose 95% intervals are *apart* when the higher's lower bound exceeds the lower's upper bound (or the "
+         "reverse); overlapping intervals do not settle the order."),
+        "",
+        "| task | claim | higher | lower | Table 1: max avg return | final return IQM [95% CI] |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in checks:
+        hi, lo = by_label[(c["task"], c["higher"])], by_label[(c["task"], c["lower"])]
+        table_1 = f"{c['table_1']}: {_fmt(hi['max_avg_return'])} vs {_fmt(lo['max_avg_return'])}"
+        final = f"{c['final']}: {_fmt_final(hi)} vs {_fmt_final(lo)}"
+        lines.append(f"| {c['task']} | {c['claim']} | {c['higher']} | {c['lower']} | {table_1} | {final} |")
+    return lines
 
 
 def _fmt(value: float) -> str:
