@@ -1,49 +1,40 @@
-"""A hand-written DN chain kernel (`dn_chain.c`) against the compiled `run_layer_fast`, one process.
+"""The DN chain kernel (`dn_chain.c` through `chain_op.py`) against the library's compiled chain.
 
     python benchmarks/dn_chain_kernel/compare.py [--rounds 2]
 
-Builds `dn_chain.c` with gcc (-O3 -march=native -ffp-contract=off: no fused multiply-adds, so the
-spikes match the plain step loop) into a temporary folder, calls it through ctypes, and times
-forward plus backward pass of one five-seed layer of 256 fixed-theta DNs, batch 100, T = 5,
-against `torch.compile` of `torch.func.grad_and_value` of the same chain (one thread), interleaved,
-for a constant input and an input per step. Checks first that both give the spikes and the input
-gradient of the plain autograd loop (`run_layer`). An experiment for the speed issue's kernel work:
-the library does not use the kernel (benchmarks/README.md, 'A first such kernel').
-
-The chain's input is `s * 1.0`, not `s` itself: compiled `torch.func.grad` of the chain whose
-input is the differentiated tensor itself returns wrong gradients (PyTorch 2.13; with any
-operation in between, as in training's layers, it is exact).
+First checks that the kernel's spikes equal the plain step loop's (`run_layer`) bitwise and its
+input gradient to 1e-5, for a constant input and one per step, in eager mode and inside a compiled
+`torch.func.grad_and_value` graph. Then times the kernel alone (five seeds, batch 100, 256 neurons,
+T = 5, one thread) beside a copy of a tensor of the spikes' size, and whole compiled mdc-san TD3
+updates (bf16-mixed, one thread; five seeds, one seed) with and without the kernel, each in a
+process of its own, interleaved. An experiment of the speed issue (benchmarks/README.md, 'A first
+such kernel'); the library does not use the kernel.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import subprocess
-import tempfile
+import sys
 import time
 from pathlib import Path
 
 import torch
 
-from mdcsan.neurons import DN, run_layer, run_layer_fast
+sys.path.insert(0, str(Path(__file__).parent))
+import chain_op  # noqa: E402
+
+from mdcsan.actors import make_actor  # noqa: E402
+from mdcsan.critics import TwinCritic  # noqa: E402
+from mdcsan.neurons import DN, run_layer  # noqa: E402
+from mdcsan.replay import Batch, RunningNorm  # noqa: E402
+from mdcsan.td3 import TD3, TD3Config  # noqa: E402
 
 E, B, N, T = 5, 100, 256, 5
 
 
-def build(folder: Path) -> ctypes.CDLL:
-    lib_path = folder / "libdn_chain.so"
-    subprocess.run(["gcc", "-O3", "-march=native", "-ffp-contract=off", "-shared", "-fPIC",
-                    str(Path(__file__).with_name("dn_chain.c")), "-o", str(lib_path)], check=True)
-    lib = ctypes.CDLL(str(lib_path))
-    f, n, p = ctypes.c_float, ctypes.c_long, ctypes.c_void_p
-    lib.dn_forward.argtypes = [p, ctypes.c_int, p, p, n, n, n, f, f, f, f, f, f]
-    lib.dn_backward.argtypes = [p, p, ctypes.c_int, p, n, n, n, f, f, f, f, f, f, f]
-    return lib
-
-
-def timed(fn, repeats: int = 50) -> float:
-    for _ in range(5):
+def timed(fn, repeats: int = 100) -> float:
+    for _ in range(10):
         fn()
     t0 = time.perf_counter()
     for _ in range(repeats):
@@ -51,44 +42,72 @@ def timed(fn, repeats: int = 50) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
+def check() -> None:
+    neuron = DN()
+    for constant in (True, False):
+        torch.manual_seed(0)
+        syn = torch.randn(3, 7, 70) * 0.7 if constant else torch.randn(3, T, 7, 70) * 0.7
+        weights = torch.randn(3, T, 7, 70)
+        leaf = syn.clone().requires_grad_(True)
+        plain = run_layer(neuron, leaf, T, constant)
+        (plain_grad,) = torch.autograd.grad((plain * weights).sum(), leaf)
+        leaf = syn.clone().requires_grad_(True)
+        fast = chain_op.kernel_layer(neuron, leaf, T, constant)
+        (grad,) = torch.autograd.grad((fast * weights).sum(), leaf)
+        compiled = torch.compile(torch.no_grad()(torch.func.grad(
+            lambda s, c=constant, w=weights: (chain_op.kernel_layer(neuron, s * 1.0, T, c) * w).sum())))(syn)
+        assert torch.equal(fast, plain.detach())
+        torch.testing.assert_close(grad, plain_grad, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(compiled, plain_grad, rtol=1e-5, atol=1e-5)
+        print(f"{'constant input' if constant else 'input per step'}: spikes equal, gradient max |diff| "
+              f"{(grad - plain_grad).abs().max():.1e} eager, {(compiled - plain_grad).abs().max():.1e} compiled")
+
+
+def kernel_alone() -> None:
+    params = [0.5, *DN().theta, 0.5, 0.5]
+    for constant in (True, False):
+        syn = torch.randn(E, B, N) * 0.7 if constant else torch.randn(E, T, B, N) * 0.7
+        grad, spikes = torch.randn(E, T, B, N), torch.empty(E, T, B, N)
+        fwd = timed(lambda s=syn, c=constant: torch.ops.mdcsan_bench.dn_chain(s, c, T, params))
+        bwd = timed(lambda s=syn, c=constant, g=grad: torch.ops.mdcsan_bench.dn_chain_backward(s, g, c, T, params))
+        copy = timed(lambda s=spikes, g=grad: s.copy_(g))
+        print(f"kernel alone, {'constant input' if constant else 'input per step'}: forward {fwd * 1e3:.3f} ms, "
+              f"backward {bwd * 1e3:.3f} ms; a copy of the spikes' size {copy * 1e3:.3f} ms")
+
+
+def update_ms(seeds: int, kernel: bool) -> float:
+    """Mean time of 100 compiled mdc-san updates (Hopper sizes) after 4 that compile."""
+    if kernel:
+        chain_op.use_kernel()
+    ids = tuple(range(seeds))
+    td3 = TD3(make_actor("mdc-san", 11, 3, seeds=ids), TwinCritic(11, 3, ids), RunningNorm(seeds, 11),
+              TD3Config(precision="bf16-mixed")).compile()
+    g = torch.Generator().manual_seed(0)
+    batch = Batch(torch.randn(seeds, B, 11, generator=g), torch.randn(seeds, B, 11, generator=g),
+                  torch.rand(seeds, B, 3, generator=g) * 2 - 1, torch.randn(seeds, B, generator=g),
+                  torch.zeros(seeds, B))
+    for _ in range(4):
+        td3.update(batch)
+    return timed(lambda: td3.update(batch), repeats=100) * 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--update", nargs=2, type=int, metavar=("SEEDS", "KERNEL"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    neuron = DN()
-    tv, tu, tr, ts = neuron.theta
-    consts = (neuron.current_decay, tv, tu, tr, ts, neuron.threshold)
-    with tempfile.TemporaryDirectory() as tmp:
-        lib = build(Path(tmp))
-        for constant in (True, False):
-            torch.manual_seed(0)
-            syn = torch.randn(E, B, N) * 0.5 if constant else torch.randn(E, T, B, N) * 0.5
-            gout = torch.randn(E, T, B, N)
-
-            def kernel(syn=syn, gout=gout, constant=constant):
-                spikes, v = torch.empty(E, T, B, N), torch.empty(E, T, B, N)
-                lib.dn_forward(syn.data_ptr(), int(constant), spikes.data_ptr(), v.data_ptr(), E, T, B * N, *consts)
-                grad = torch.empty_like(syn)
-                lib.dn_backward(gout.data_ptr(), v.data_ptr(), int(constant), grad.data_ptr(), E, T, B * N, *consts,
-                                neuron.window)
-                return spikes, grad
-
-            compiled = torch.compile(lambda s, gout=gout, constant=constant: torch.func.grad_and_value(
-                lambda s: (run_layer_fast(neuron, s * 1.0, T, constant) * gout).sum())(s), dynamic=False)
-            leaf = syn.clone().requires_grad_(True)
-            ref_spikes = run_layer(neuron, leaf, T, constant)
-            ref_grad = torch.autograd.grad((ref_spikes * gout).sum(), leaf)[0]
-            spikes, grad = kernel()
-            kernel_diff = (grad - ref_grad).abs().max()
-            compiled_diff = (compiled(syn)[0] - ref_grad).abs().max()
-            print(f"{'constant input' if constant else 'input per step'}: kernel spikes equal "
-                  f"{torch.equal(spikes, ref_spikes.detach())}, gradient max |diff| {kernel_diff:.1e}; "
-                  f"compiled gradient max |diff| {compiled_diff:.1e}")
-            for r in range(args.rounds):
-                c, k = timed(lambda compiled=compiled, syn=syn: compiled(syn)), timed(kernel)
-                print(f"  round {r + 1}: compiled {c * 1e3:.3f} ms, kernel {k * 1e3:.3f} ms, "
-                      f"compiled/kernel {c / k:.2f}")
+    if args.update:
+        print(update_ms(args.update[0], bool(args.update[1])))
+        return
+    check()
+    kernel_alone()
+    for r in range(args.rounds):
+        for seeds in (5, 1):
+            ms = {k: float(subprocess.run([sys.executable, __file__, "--update", str(seeds), str(k)], check=True,
+                                          capture_output=True, text=True).stdout.split()[-1]) for k in (1, 0)}
+            print(f"round {r + 1}, {seeds} seed{'s' if seeds > 1 else ''}: update {ms[0]:.2f} ms compiled chain, "
+                  f"{ms[1]:.2f} ms kernel, kernel/compiled {ms[1] / ms[0]:.2f}")
 
 
 if __name__ == "__main__":
