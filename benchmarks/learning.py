@@ -15,7 +15,8 @@ its default raw observations) runs one seed per process and writes a run folder 
 ``--jobs`` processes run side by side (default 2: this machine's two cores).
 
 ``publish`` copies each finished run's config.json, evaluations.csv, progress.csv and
-firing_rates.csv (never checkpoints or replay) into ``OUT/SUITE/NAME``.
+firing_rates.csv (never checkpoints or replay) into ``OUT/SUITE/NAME``; ``publish-runs`` does the
+same for any run folders given (an experiment grid's), into ``OUT/NAME``.
 """
 
 from __future__ import annotations
@@ -292,12 +293,26 @@ def publish(name: str, root: Path, out: Path) -> None:
         if not finished(run_dir, tuple(cfg.get("seeds", suite.seeds)), suite.steps):
             print(f"  {run_dir.name}: not finished, left out")
             continue
-        dest = out / name / run_dir.name
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in PUBLISHED:
-            if (run_dir / f).is_file():
-                shutil.copy2(run_dir / f, dest / f)
-        print(f"  {run_dir.name} -> {dest}")
+        copy_published(run_dir, out / name / run_dir.name)
+
+
+def publish_runs(run_dirs: list[Path], out: Path) -> None:
+    """`publish` for any `mdcsan train` or `mdcsan experiment` run folders: each one whose seeds
+    all reached its `total_steps` goes to `out / NAME`."""
+    for run_dir in run_dirs:
+        cfg = read_json(run_dir / "config.json")
+        if not cfg or not finished(run_dir, tuple(cfg["seeds"]), cfg["total_steps"]):
+            print(f"  {run_dir}: not a finished run, left out")
+            continue
+        copy_published(run_dir, out / run_dir.name)
+
+
+def copy_published(run_dir: Path, dest: Path) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in PUBLISHED:
+        if (run_dir / f).is_file():
+            shutil.copy2(run_dir / f, dest / f)
+    print(f"  {run_dir.name} -> {dest}")
 
 
 def main() -> int:
@@ -312,6 +327,9 @@ def main() -> int:
     pub.add_argument("suite", choices=SUITES)
     pub.add_argument("--runs", type=Path, required=True)
     pub.add_argument("--out", type=Path, required=True)
+    pr = sub.add_parser("publish-runs", help="the same for any finished run folders (e.g. an experiment grid's)")
+    pr.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    pr.add_argument("--out", type=Path, required=True)
     s = sub.add_parser("sb3", help="one Stable-Baselines3 TD3 seed (what `run` starts)")
     s.add_argument("--env", required=True)
     s.add_argument("--seed", type=int, required=True)
@@ -325,6 +343,9 @@ def main() -> int:
         return run_suites(args.suites, args.runs, args.jobs, args.only)
     if args.what == "publish":
         publish(args.suite, args.runs, args.out)
+        return 0
+    if args.what == "publish-runs":
+        publish_runs(args.run_dirs, args.out)
         return 0
     sb3_run(args.env, args.seed, args.steps, args.eval_every, args.eval_episodes, args.start_steps, args.run_dir)
     return 0
