@@ -67,9 +67,11 @@ class Actor(nn.Module, abc.ABC):
         return self.forward_with_stats(obs)[0]
 
     @abc.abstractmethod
-    def forward_with_stats(self, obs: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+    def forward_with_stats(self, obs: Tensor,
+                           generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """Actions ``[E, B, act_dim]`` and firing rates ``{layer: [E, B]}`` (spikes per neuron and
-        timestep, per sample; empty for non-spiking actors)."""
+        timestep, per sample; empty for non-spiking actors). ``generator``: where random input
+        spikes are drawn from (torch's global generator when ``None``); deterministic actors ignore it."""
 
 
 class DAN(Actor):
@@ -85,7 +87,7 @@ class DAN(Actor):
         gens = seed_generators(self.seeds, "actor")
         self.mlp = EnsembleMLP([obs_dim, *hidden_sizes, act_dim], gens)
 
-    def forward_with_stats(self, obs):
+    def forward_with_stats(self, obs, generator=None):
         self.check_obs(obs)
         return self.act_limit * torch.tanh(self.mlp(obs)), {}
 
@@ -111,7 +113,7 @@ class PopDAN(Actor):
         self.mlp = EnsembleMLP([obs_dim * pop_size, *hidden_sizes, act_dim * out_pop_size], gens)
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
 
-    def forward_with_stats(self, obs):
+    def forward_with_stats(self, obs, generator=None):
         self.check_obs(obs)
         return self.act_limit * torch.tanh(self.decoder(self.mlp(self.encoder(obs)))), {}
 

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .actors import Actor, SpikingActor, make_actor
+from .actors import Actor, make_actor
 from .envs import to_bounds
 from .errors import UserError
 from .replay import ReplayStore
@@ -331,9 +331,7 @@ class Policy:
                              f"got {list(obs.shape)}")
         with torch.no_grad():
             x = torch.from_numpy(self.normalize(batch)).unsqueeze(0)
-            out = self.actor.forward_with_stats(x, self.generator)[0] if isinstance(self.actor, SpikingActor) \
-                else self.actor(x)
-            a = out[0].numpy()
+            a = self.actor.forward_with_stats(x, self.generator)[0][0].numpy()
         a = to_bounds(a.astype(np.float64) / self.actor.act_limit, self.act_low, self.act_high)
         return a[0] if single else a
 
