@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import errno
+import os
 import random
 import shutil
 import signal
@@ -211,8 +212,11 @@ class Trainer:
         t0, s0 = time.perf_counter(), self.step
         t_log, s_log = t0, self.step
         if cfg.use_fused():
-            note = ("--fused: the first update, acting and evaluation steps compile (minutes with a cold "
-                    "compilation cache, seconds after)")
+            cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR", "TorchInductor's default, /tmp/torchinductor_$USER")
+            note = ("--fused: the first update, acting and evaluation steps compile: minutes with a cold "
+                    f"compilation cache ({cache}), seconds for any later run of the same actor, precision "
+                    "and shapes (observation and action sizes, seeds per process, batch size), whatever "
+                    "its task, seeds or length")
             self.log(note)
             if cfg.progress:
                 print(note, file=sys.stderr)
