@@ -96,11 +96,23 @@ def test_existing_folder_needs_resume_or_force(tmp_path, capsys):
                  "--force"]) == 0
 
 
-def test_resume_extends_a_finished_run(tmp_path):
-    run_dir = train(tmp_path, "r", "--env", "Pendulum-v1", "--actor", "dan")
-    assert main(["train", "--resume", str(run_dir), "--total-steps", "360", "--no-progress"]) == 0
+def test_resume_extends_a_finished_run_and_keeps_the_command_that_started_it(tmp_path, monkeypatch):
+    """config.json keeps the command that made the run and adds each resuming command after it."""
+    run_dir = tmp_path / "r"
+    first = ["train", "--run-dir", str(run_dir), *SHORT, "--env", "Pendulum-v1", "--actor", "dan"]
+    monkeypatch.setattr(sys, "argv", ["mdcsan", *first])
+    assert main(first) == 0
+    record = json.loads((run_dir / "config.json").read_text())
+    assert (record["command"], record["resume_commands"]) == (["mdcsan", *first], [])
+    later = [["train", "--resume", str(run_dir), "--total-steps", str(n), "--no-progress"] for n in (360, 480)]
+    for command in later:
+        monkeypatch.setattr(sys, "argv", ["mdcsan", *command])
+        assert main(command) == 0
     steps = [r["step"] for r in rows(run_dir / "evaluations.csv")]
-    assert steps == ["120", "240", "360"]
+    assert steps == ["120", "240", "360", "480"]
+    record = json.loads((run_dir / "config.json").read_text())
+    assert record["command"] == ["mdcsan", *first]
+    assert record["resume_commands"] == [["mdcsan", *c] for c in later]
 
 
 def test_help_and_bad_input_from_the_shell(tmp_path):

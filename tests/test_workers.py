@@ -121,10 +121,12 @@ def test_a_run_of_two_workers_is_two_one_process_runs_merged(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_path, capsys):
+def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_path, capsys, monkeypatch):
     run, straight = tmp_path / "resumed", tmp_path / "straight"
     flags = [*SHORT, "--seeds", "0", "1", "--workers", "2"]
-    assert main(["train", *flags, "--total-steps", "100", "--run-dir", str(run)]) == 0
+    first = ["train", *flags, "--total-steps", "100", "--run-dir", str(run)]
+    monkeypatch.setattr(sys, "argv", ["mdcsan", *first])
+    assert main(first) == 0
     cfg = TrainConfig(env="Hopper-v5", actor="dan", seeds=[0, 1], total_steps=200, eval_every=100,
                       eval_episodes=1, start_steps=60, batch_size=16, buffer_size=500, log_every=50, progress=False)
     state = run_state(run, cfg)
@@ -132,7 +134,12 @@ def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_pat
     capsys.readouterr()
     assert main(["train", "--resume", str(run), "--workers", "1", "--total-steps", "200"]) == 2
     assert "--workers (run: 2, given: 1)" in capsys.readouterr().err
-    assert main(["train", "--resume", str(run), "--total-steps", "200"]) == 0
+    resume = ["train", "--resume", str(run), "--total-steps", "200"]
+    monkeypatch.setattr(sys, "argv", ["mdcsan", *resume])
+    assert main(resume) == 0
+    record = json.loads((run / "config.json").read_text())
+    # the refused resume left no trace; the one that ran follows the command that started the run
+    assert (record["command"], record["resume_commands"]) == (["mdcsan", *first], [["mdcsan", *resume]])
     assert main(["train", *flags, "--total-steps", "200", "--run-dir", str(straight)]) == 0
     for name in ("evaluations.csv", "progress.csv"):
         assert rows(run / name) == rows(straight / name)

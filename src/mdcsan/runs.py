@@ -2,7 +2,8 @@
 
 Layout of a run folder::
 
-    config.json          every setting, the task's sizes, package versions
+    config.json          every setting, the task's sizes, package versions, the command that
+                         started the run and each one that resumed it
     evaluations.csv      seed,step,return_mean,return_std,length_mean,wall_s
     firing_rates.csv     seed,step,layer,rate   (spiking actors, measured on evaluation episodes)
     progress.csv         training losses, mean Q, steps per second, output firing rate

@@ -35,6 +35,7 @@ from .config import (
     RESUMABLE_CHANGES,
     TrainConfig,
     add_flags,
+    command_record,
     flag_name,
     given_settings,
     machine_settings,
@@ -117,13 +118,16 @@ class Trainer:
         """Append a line to the run's ``log.txt``."""
         self.logs.line(self.step, message)
 
-    def config_record(self) -> dict[str, Any]:
-        """What ``config.json`` holds: the settings, the task's sizes and the software versions."""
+    def config_record(self, resumed: bool) -> dict[str, Any]:
+        """What ``config.json`` holds: the settings, the task's sizes, the software versions and the
+        commands that made the run (:func:`~mdcsan.config.command_record`; read it before the
+        folder's config.json is written again)."""
         spec = self.collect.spec
         return {**dataclasses.asdict(self.cfg), "actor_options": self.actor.options,
                 "actor_lr_used": self.td3.cfg.actor_lr, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
                 "act_low": spec.act_low.tolist(), "act_high": spec.act_high.tolist(),
-                "max_episode_steps": spec.max_episode_steps, "versions": versions(), "command": sys.argv}
+                "max_episode_steps": spec.max_episode_steps, "versions": versions(),
+                **command_record(self.run_dir, resumed)}
 
     def start(self) -> None:
         """Seed the run and reset every task: the state of step 0 of a new run. Numpy's and
@@ -295,11 +299,11 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
             trainer.logs.open()
             trainer.resume(state)
             trainer.log(f"resumed at step {trainer.step}")
-            write_json(run_dir / "config.json", trainer.config_record())
+            write_json(run_dir / "config.json", trainer.config_record(resumed=True))
             return trainer
         clear_run_dir(run_dir, force)
         trainer.logs.open()
-        write_json(run_dir / "config.json", trainer.config_record())
+        write_json(run_dir / "config.json", trainer.config_record(resumed=False))
         trainer.log(f"started: {cfg.env}, {cfg.actor}, seeds {cfg.seeds}")
         for note in trainer.choices:
             trainer.log(note)

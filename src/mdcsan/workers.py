@@ -26,7 +26,7 @@ from typing import IO, Any
 
 from tqdm import tqdm
 
-from .config import RESUMABLE_CHANGES, TrainConfig, read_record, seed_blocks, train_flags
+from .config import RESUMABLE_CHANGES, TrainConfig, command_record, read_record, seed_blocks, train_flags
 from .errors import UserError
 from .experiment import exit_reason
 from .machine import cpu_cores
@@ -67,13 +67,14 @@ def worker_commands(cfg: TrainConfig, run_dir: Path) -> list[list[str]]:
     return commands
 
 
-def run_record(cfg: TrainConfig, run_dir: Path) -> dict[str, Any]:
+def run_record(cfg: TrainConfig, run_dir: Path, commands: dict[str, list[Any]]) -> dict[str, Any]:
     """The run's ``config.json``: the first block's record (the task's sizes, the actor's options)
-    with the whole run's settings and seed blocks; the settings alone until that block wrote one."""
+    with the whole run's settings, seed blocks and ``commands`` (:func:`~mdcsan.config.command_record`
+    of the run folder); the settings alone until that block wrote one."""
     blocks = worker_dirs(run_dir, cfg.workers or 1)
     first = read_record(blocks[0]) if (blocks[0] / "config.json").is_file() else {}
     return {**first, **dataclasses.asdict(cfg), "worker_seeds": seed_blocks(cfg.seeds, len(blocks)),
-            "versions": versions(), "command": sys.argv}
+            "versions": versions(), **commands}
 
 
 def slowest_step(blocks: list[Path]) -> int:
@@ -104,11 +105,12 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
     blocks = worker_dirs(run_dir, cfg.workers or 1)
     threads = max(1, cpu_cores() // len(blocks))
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json(run_dir / "config.json", run_record(cfg, run_dir))
-    for note in notes:
-        log_line(run_dir, note)
     commands = worker_commands(cfg, run_dir)
     resumed = sum("--resume" in c for c in commands)
+    record = command_record(run_dir, resumed=resumed > 0)
+    write_json(run_dir / "config.json", run_record(cfg, run_dir, record))
+    for note in notes:
+        log_line(run_dir, note)
     log_line(run_dir, f"{'resumed' if resumed else 'started'}: {cfg.env}, {cfg.actor}, seeds {cfg.seeds} as "
              f"{len(blocks)} workers of {threads} thread(s) each: {seed_blocks(cfg.seeds, len(blocks))}")
     env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
@@ -160,7 +162,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
             signal.signal(s, h)
         for f in outputs:
             f.close()
-    write_json(run_dir / "config.json", run_record(cfg, run_dir))
+    write_json(run_dir / "config.json", run_record(cfg, run_dir, record))
     codes = [p.returncode for p in procs]
     if failed is None and not stop:
         failed = next(((k, exit_reason(c, tail(output_path(blocks[k])))) for k, c in enumerate(codes) if c != 0),
