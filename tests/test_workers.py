@@ -67,6 +67,15 @@ def test_a_choice_left_to_the_machine_matches_any_recorded_choice():
     assert changed_settings(stored, TrainConfig(precision="fp32", workers=1)) == ["precision", "workers"]
 
 
+def test_an_actor_option_left_unset_matches_the_actors_default_when_resuming():
+    """A grid naming mdc-san's default coding and neuron resumes a run that named neither."""
+    assert changed_settings(TrainConfig(actor="mdc-san"), TrainConfig(actor="mdc-san", coding="pop", neuron="dn")) == []
+    assert changed_settings(TrainConfig(actor="ilc-san", coding="pop-det"), TrainConfig(actor="ilc-san")) == []
+    assert changed_settings(TrainConfig(actor="lif-san", coding="pop-det"), TrainConfig(actor="lif-san")) == ["coding"]
+    assert changed_settings(TrainConfig(actor="mdc-san"), TrainConfig(actor="mdc-san", coding="poi")) == ["coding"]
+    assert changed_settings(TrainConfig(actor="mdc-san"), TrainConfig(actor="lif-san")) == ["actor", "neuron"]
+
+
 def test_the_cores_a_run_may_use_are_its_schedulers_share(monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     every = cpu_cores()

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from .actors import ACTORS, CONNECTIONS, SpikingActor
+from .actors import ACTORS, CONNECTIONS, SpikingActor, default_options
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import bf16_matrix_unit, cpu_cores
@@ -37,6 +37,8 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: for itself, bf16-mixed where the CPU has bf16 matrix units, and seed blocks in worker processes
 #: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
 LONG_RUN_STEPS = 100_000
+#: Settings passed to the actor as they are (``make_actor``'s options) when given; None is the actor's default.
+ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout")
 #: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
 #: and a wish left to the machine matches any recorded choice.
 MACHINE_SETTINGS = ("precision", "workers")
@@ -202,7 +204,7 @@ class TrainConfig:
     def actor_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
         opts: dict[str, Any] = {}
-        for name in ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout"):
+        for name in ACTOR_OPTION_FIELDS:
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
         if self.dn_theta is not None:
@@ -310,8 +312,13 @@ def read_config(run_dir: Path) -> TrainConfig:
 def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
     """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
     :data:`RESUMABLE_CHANGES`; a :data:`MACHINE_SETTINGS` that ``new`` leaves to the machine
-    matches whatever ``stored`` chose)."""
-    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and getattr(stored, k) != getattr(new, k)
+    matches whatever ``stored`` chose; an actor option left unset, None, is the actor's default, so
+    ``--coding pop`` matches an mdc-san run that gave no coding)."""
+    def value(cfg: TrainConfig, name: str) -> Any:
+        given = getattr(cfg, name)
+        return default_options(cfg.actor).get(name) if given is None and name in ACTOR_OPTION_FIELDS else given
+
+    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
             and not (k in MACHINE_SETTINGS and getattr(new, k) is None)]
 
 
