@@ -119,16 +119,20 @@ def test_raise_recompile_limit(public):
         config.recompile_limit = before
 
 
-def td3_run(name, public_only, monkeypatch, updates=3):
+def td3_run(name, public_only, monkeypatch, updates=3, compiled_public=None):
     """A TD3 of two seeds after ``updates`` updates (the first creates Adam's state by
-    ``opt.step()``, the others take :func:`~mdcsan.torch_ops.adam_step_`), and its metrics."""
-    monkeypatch.setattr(torch_ops, "public_only", public_only)
+    ``opt.step()``, the others take :func:`~mdcsan.torch_ops.adam_step_`), and its metrics.
+    ``compiled_public``: compile the update, with ``public_only`` set to it while compiling."""
+    monkeypatch.setattr(torch_ops, "public_only", public_only if compiled_public is None else compiled_public)
     seeds, options = (0, 1), {"hidden_sizes": (16,), "timesteps": 3, "pop_size": 3, "out_pop_size": 4}
     actor = make_actor(name, 5, 2, seeds=seeds, **(options if name != "dan" else {"hidden_sizes": (16,)}))
     critic = TwinCritic(5, 2, seeds, hidden_sizes=(16, 16))
     norm = RunningNorm(2, 5)
     norm.update(torch.randn(2, 5, generator=torch.Generator().manual_seed(5)))
     td3 = TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))
+    if compiled_public is not None:
+        td3.compile()
+        monkeypatch.setattr(torch_ops, "public_only", public_only)
     g = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
     metrics = []
@@ -163,3 +167,29 @@ def test_td3_update_on_both_paths(name, monkeypatch):
             assert torch.equal(sa["step"], sb["step"])
             torch.testing.assert_close(sb["exp_avg"], sa["exp_avg"], **ADAM_TOLERANCE)
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], **ADAM_TOLERANCE)
+
+
+def test_compile_static_uses_the_cpp_wrapper_on_the_cpu_only(public, monkeypatch):
+    """The fast path passes TorchInductor's ``cpp_wrapper`` option on the CPU; the fallback and
+    other devices compile with static shapes and nothing else."""
+    calls = []
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: calls.append(kwargs) or fn)
+    for device_type in ("cpu", "cuda"):
+        torch_ops.compile_static(torch.relu, device_type)
+    cpu = {"dynamic": False} if public else {"dynamic": False, "options": {"cpp_wrapper": True}}
+    assert calls == [cpu, {"dynamic": False}]
+
+
+@pytest.mark.parametrize("name", ["dan", "mdc-san"])
+def test_compiled_update_with_cpp_wrapper_is_the_python_wrappers_to_the_bit(name, monkeypatch):
+    """The update compiled on the fast path (TorchInductor's C++ wrapper) moves every parameter,
+    target and optimiser state to the bit as compiled on the fallback (its Python wrapper), in
+    float32: the same kernels, called from other code."""
+    (cpp, m_cpp), (python, m_python) = (td3_run(name, False, monkeypatch, compiled_public=p) for p in (False, True))
+    assert all(torch.equal(a[k], b[k]) for a, b in zip(m_cpp, m_python, strict=True) for k in a)
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        pairs = zip(getattr(cpp, net).parameters(), getattr(python, net).parameters(), strict=True)
+        assert all(torch.equal(p, q) for p, q in pairs)
+    for opt in ("actor_opt", "critic_opt"):
+        for sa, sb in zip(getattr(cpp, opt).state.values(), getattr(python, opt).state.values(), strict=True):
+            assert all(torch.equal(sa[k], sb[k]) for k in ("step", "exp_avg", "exp_avg_sq"))

@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from .critics import TwinCritic
 from .replay import Batch, RunningNorm
-from .torch_ops import adam_step_, lerp_, raise_recompile_limit, with_own_code
+from .torch_ops import adam_step_, compile_static, lerp_, raise_recompile_limit, with_own_code
 
 PRECISIONS = ("fp32", "bf16-mixed")
 
@@ -170,9 +170,9 @@ class TD3:
         (tested); the first update compiles (seconds with a warm cache, minutes cold)."""
         raise_recompile_limit(64)
         self._critic_grads = torch.no_grad()(
-            torch.compile(func_gradients(self.critic, self.critic_loss), dynamic=False))
+            compile_static(func_gradients(self.critic, self.critic_loss), self._device_type))
         self._actor_grads = torch.no_grad()(
-            torch.compile(func_gradients(self.actor, self.actor_loss), dynamic=False))
+            compile_static(func_gradients(self.actor, self.actor_loss), self._device_type))
         return self
 
     def critic_loss(self, obs: Tensor, next_obs: Tensor, act: Tensor, rew: Tensor, term: Tensor,

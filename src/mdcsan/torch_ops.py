@@ -99,6 +99,30 @@ def _dynamo_config() -> Any:
     return config if isinstance(getattr(config, "recompile_limit", None), int) else None
 
 
+@functools.cache
+def _inductor_has_cpp_wrapper() -> bool:
+    """Whether TorchInductor's configuration has the ``cpp_wrapper`` switch (looked for once)."""
+    try:
+        from torch._inductor import config
+    except ImportError:
+        return False
+    return isinstance(getattr(config, "cpp_wrapper", None), bool)
+
+
+def compile_static(fn: Callable[..., Any], device_type: str) -> Callable[..., Any]:
+    """``fn`` compiled by ``torch.compile`` with static shapes, for tensors on ``device_type``.
+
+    Fast path, on the CPU: TorchInductor's ``cpp_wrapper`` option, which writes the code that
+    calls a graph's kernels and matrix products in C++ rather than Python. The kernels are the same,
+    so the results are the same to the bit (tested); each call of a graph costs less, most where
+    its products are small (a five-seed dan update 16% less, one mdc-san seed 9%:
+    benchmarks/README.md). Fallback (and on other devices, where the option is untested here):
+    ``torch.compile(fn, dynamic=False)``."""
+    if device_type == "cpu" and not public_only and _inductor_has_cpp_wrapper():
+        return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
+    return torch.compile(fn, dynamic=False)
+
+
 def raise_recompile_limit(at_least: int) -> None:
     """Let ``torch.compile`` keep at least ``at_least`` compiled graphs per function before it
     stops compiling it and runs it eagerly.

@@ -47,6 +47,7 @@ from .evaluate import Evaluator, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
+from .torch_ops import compile_static
 from .workers import run_workers
 
 __all__ = ["DiskFullError", "NonFiniteError", "Trainer", "prepare_run", "read_checkpoint"]
@@ -102,7 +103,7 @@ class Trainer:
         self.policy = self.actor.forward_with_stats
         if cfg.use_fused():
             self.td3.compile()
-            self.policy = torch.compile(self.actor.forward_with_stats, dynamic=False)
+            self.policy = compile_static(self.actor.forward_with_stats, self.device.type)
         self.step = 0
         self.elapsed = 0.0
         self.last_eval: float | None = None
