@@ -169,17 +169,36 @@ def test_td3_update_on_both_paths(name, monkeypatch):
             torch.testing.assert_close(sb["exp_avg_sq"], sa["exp_avg_sq"], **ADAM_TOLERANCE)
 
 
-def test_compile_static_uses_the_cpp_wrapper_on_the_cpu_only(public, monkeypatch):
-    """The fast path passes TorchInductor's ``cpp_wrapper`` option on the CPU; the fallback and
-    other devices compile with static shapes and nothing else."""
+@pytest.mark.parametrize("available", [True, False])
+def test_compile_static_uses_the_cpp_wrapper_on_the_cpu_only(available, public, monkeypatch):
+    """The fast path passes TorchInductor's ``cpp_wrapper`` option on the CPU where it can be
+    built; the fallback, other devices and a machine without Python's headers compile with static
+    shapes and nothing else."""
     calls = []
     monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: calls.append(kwargs) or fn)
+    monkeypatch.setattr(torch_ops, "cpp_wrapper_available", lambda: available)
     for device_type in ("cpu", "cuda"):
         torch_ops.compile_static(torch.relu, device_type)
-    cpu = {"dynamic": False} if public else {"dynamic": False, "options": {"cpp_wrapper": True}}
-    assert calls == [cpu, {"dynamic": False}]
+    plain = {"dynamic": False}
+    assert calls == [plain if public or not available else {**plain, "options": {"cpp_wrapper": True}}, plain]
 
 
+def test_cpp_wrapper_needs_pythons_headers(tmp_path, monkeypatch):
+    """Without ``Python.h`` where TorchInductor looks for it (a Python without its -dev package),
+    the C++ wrapper is not used, rather than failing to build at the first compiled call."""
+    torch_ops.cpp_wrapper_available()  # TorchInductor imported before sysconfig is patched
+    monkeypatch.setattr(torch_ops.sysconfig, "get_path", lambda name: str(tmp_path))
+    found = []
+    for headers in (False, True):
+        if headers:
+            (tmp_path / "Python.h").write_text("")
+        torch_ops.cpp_wrapper_available.cache_clear()
+        found.append(torch_ops.cpp_wrapper_available())
+    torch_ops.cpp_wrapper_available.cache_clear()
+    assert found == [False, True]
+
+
+@pytest.mark.skipif(not torch_ops.cpp_wrapper_available(), reason="TorchInductor's C++ wrapper cannot be built here")
 @pytest.mark.parametrize("name", ["dan", "mdc-san"])
 def test_compiled_update_with_cpp_wrapper_is_the_python_wrappers_to_the_bit(name, monkeypatch):
     """The update compiled on the fast path (TorchInductor's C++ wrapper) moves every parameter,

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import functools
 import os
+import sysconfig
 import types
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
@@ -100,25 +102,29 @@ def _dynamo_config() -> Any:
 
 
 @functools.cache
-def _inductor_has_cpp_wrapper() -> bool:
-    """Whether TorchInductor's configuration has the ``cpp_wrapper`` switch (looked for once)."""
+def cpp_wrapper_available() -> bool:
+    """Whether TorchInductor can build its C++ wrapper here (looked for once): its configuration
+    has the ``cpp_wrapper`` switch, and Python's headers (``Python.h``, in Debian's
+    ``python3-dev``) are where Inductor looks for them, since the wrapper is a Python extension
+    module. Inductor's kernels themselves need no Python headers."""
     try:
         from torch._inductor import config
     except ImportError:
         return False
-    return isinstance(getattr(config, "cpp_wrapper", None), bool)
+    headers = Path(sysconfig.get_path("include")) / "Python.h"
+    return isinstance(getattr(config, "cpp_wrapper", None), bool) and headers.exists()
 
 
 def compile_static(fn: Callable[..., Any], device_type: str) -> Callable[..., Any]:
     """``fn`` compiled by ``torch.compile`` with static shapes, for tensors on ``device_type``.
 
-    Fast path, on the CPU: TorchInductor's ``cpp_wrapper`` option, which writes the code that
-    calls a graph's kernels and matrix products in C++ rather than Python. The kernels are the same,
-    so the results are the same to the bit (tested); each call of a graph costs less, most where
-    its products are small (a five-seed dan update 16% less, one mdc-san seed 9%:
-    benchmarks/README.md). Fallback (and on other devices, where the option is untested here):
-    ``torch.compile(fn, dynamic=False)``."""
-    if device_type == "cpu" and not public_only and _inductor_has_cpp_wrapper():
+    Fast path, on the CPU where :func:`cpp_wrapper_available`: TorchInductor's ``cpp_wrapper``
+    option, which writes the code that calls a graph's kernels and matrix products in C++ rather
+    than Python. The kernels are the same, so the results are the same to the bit (tested); each
+    call of a graph costs less (2-4% of an update on the quiet 2-core machine, up to 16% on a
+    loaded one: benchmarks/README.md). Fallback (and on other devices, where the option is
+    untested here): ``torch.compile(fn, dynamic=False)``."""
+    if device_type == "cpu" and not public_only and cpp_wrapper_available():
         return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
     return torch.compile(fn, dynamic=False)
 
