@@ -121,7 +121,7 @@ def compile_static(fn: Callable[..., Any], device_type: str) -> Callable[..., An
     Fast path, on the CPU where :func:`cpp_wrapper_available`: TorchInductor's ``cpp_wrapper``
     option, which writes the code that calls a graph's kernels and matrix products in C++ rather
     than Python. The kernels are the same, so the results are the same to the bit (tested); each
-    call of a graph costs less (2-4% of an update on the quiet 2-core machine, up to 16% on a
+    call of a graph costs less (1-4% of an update on the quiet 2-core machine, up to 16% on a
     loaded one: benchmarks/README.md). Fallback (and on other devices, where the option is
     untested here): ``torch.compile(fn, dynamic=False)``."""
     if device_type == "cpu" and not public_only and cpp_wrapper_available():
