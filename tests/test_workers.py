@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import csv
 import json
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -190,3 +192,25 @@ def test_a_stopped_run_of_workers_loses_nothing(tmp_path):
     assert main(["train", *flags, "--run-dir", str(straight)]) == 0
     for name in ("evaluations.csv", "progress.csv"):
         assert rows(run / name) == rows(straight / name)
+
+
+@pytest.mark.slow
+def test_a_killed_run_of_workers_shows_its_progress_from_the_checkpoint_it_resumes(tmp_path, capsys):
+    """A run killed rather than stopped leaves progress rows past its last checkpoint, which the
+    resume drops and trains again: its bar starts at the checkpoint and never goes back."""
+    run = tmp_path / "killed"
+    with_bar = [f for f in SHORT if f != "--no-progress"]
+    assert main(["train", *with_bar, "--seeds", "0", "1", "--workers", "2", "--total-steps", "100",
+                 "--run-dir", str(run)]) == 0
+    saved = tmp_path / "at-100"
+    for k in ("0", "1"):
+        shutil.copytree(run / "workers" / k, saved / k, ignore=shutil.ignore_patterns("*.csv", "log.txt"))
+    assert main(["train", "--resume", str(run), "--total-steps", "200"]) == 0
+    for k in ("0", "1"):  # the state a kill just after the checkpoint at step 100 leaves behind
+        shutil.rmtree(run / "workers" / k / "replay")
+        shutil.copytree(saved / k, run / "workers" / k, dirs_exist_ok=True)
+        assert rows(run / "workers" / k / "progress.csv")[-1]["step"] == "200"
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--total-steps", "300"]) == 0
+    shown = [int(n) for n in re.findall(r"(\d+)/300 \[", capsys.readouterr().err)]
+    assert shown[0] == 100 and shown[-1] == 300 and shown == sorted(shown), shown

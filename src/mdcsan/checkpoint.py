@@ -94,6 +94,15 @@ class Checkpointer:
                 f"`mdcsan train --resume {self.run_dir}`")
 
 
+def checkpoint_step(run_dir: Path) -> int | None:
+    """The step of ``run_dir``'s checkpoint, where a resume starts; None where it has none or it
+    cannot be read (:func:`read_checkpoint` says why)."""
+    try:
+        return int(torch.load(Path(run_dir) / "checkpoint.pt", map_location="cpu", weights_only=True)["step"])
+    except Exception:  # missing or damaged: torch raises many kinds
+        return None
+
+
 def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:
     """The checkpoint of ``run_dir``, checked to be a complete mdcsan checkpoint of the run ``cfg``
     describes (settings other than :data:`~mdcsan.config.RESUMABLE_CHANGES` equal). Raises

@@ -26,6 +26,7 @@ from typing import IO, Any
 
 from tqdm import tqdm
 
+from .checkpoint import checkpoint_step
 from .config import RESUMABLE_CHANGES, TrainConfig, command_record, read_record, seed_blocks, train_flags
 from .errors import UserError
 from .experiment import exit_reason
@@ -77,12 +78,15 @@ def run_record(cfg: TrainConfig, run_dir: Path, commands: dict[str, list[Any]]) 
             "versions": versions(), **commands}
 
 
-def slowest_step(blocks: list[Path]) -> int:
-    """The step of the block furthest behind, from the last row of its progress log."""
+def slowest_step(blocks: list[Path], since: float, resumed_at: list[int]) -> int:
+    """The step of the block furthest behind: the last row of its progress log once its process
+    has written the log (after ``since``, a ``time.time()``), and at least the step it resumes from
+    (``resumed_at``, one per block); rows past that checkpoint are stale until the resume drops them."""
     steps = []
-    for b in blocks:
-        rows = read_csv(b / "progress.csv") if (b / "progress.csv").is_file() else []
-        steps.append(int(rows[-1]["step"]) if rows else 0)
+    for b, resumed in zip(blocks, resumed_at, strict=True):
+        path = b / "progress.csv"
+        rows = read_csv(path) if path.is_file() and path.stat().st_mtime >= since else []
+        steps.append(max(int(rows[-1]["step"]) if rows else 0, resumed))
     return min(steps)
 
 
@@ -129,6 +133,8 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
 
     old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
     failed: tuple[int, str] | None = None
+    resumed_at = [checkpoint_step(b) or 0 for b in blocks]
+    since = time.time()
     try:
         for block_dir, command in zip(blocks, commands, strict=True):
             block_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -136,9 +142,8 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
             outputs.append(out)
             procs.append(subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT,
                                           env={**os.environ, **env}))
-        start = slowest_step(blocks)
-        with tqdm(total=cfg.total_steps, initial=start, unit="step", disable=not cfg.progress, dynamic_ncols=True,
-                  file=sys.stderr) as bar:
+        with tqdm(total=cfg.total_steps, initial=min(resumed_at), unit="step", disable=not cfg.progress,
+                  dynamic_ncols=True, file=sys.stderr) as bar:
             last_merge = time.monotonic()
             while any(p.poll() is None for p in procs):
                 time.sleep(0.5)
@@ -153,10 +158,10 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
                         stop_all()
                 if time.monotonic() - last_merge >= MERGE_EVERY_S:
                     merge_worker_folders(run_dir, blocks)
-                    bar.update(slowest_step(blocks) - bar.n)
+                    bar.update(slowest_step(blocks, since, resumed_at) - bar.n)
                     last_merge = time.monotonic()
             merge_worker_folders(run_dir, blocks)
-            bar.update(slowest_step(blocks) - bar.n)
+            bar.update(slowest_step(blocks, since, resumed_at) - bar.n)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
