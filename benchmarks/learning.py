@@ -98,9 +98,13 @@ SUITES = {
         "lif-san-pop-det": ["--actor", "lif-san", "--coding", "pop-det"],
         "mdc-san": ["--actor", "mdc-san"],
     }),
-    # Stable-Baselines3's TD3 on Ant-v5 under the reproduction's protocol, beside its dan cell
-    # (results/paper-main-300k/Ant-v5_dan): is a slow start on Ant-v5 the task's or our TD3's?
-    "sb3-ant-300k": Suite("Ant-v5", 300_000, 10_000, seeds=(0, 1), configs={"sb3-td3": []}),
+    # Ant-v5 under the reproduction's protocol, beside its dan cell (results/paper-main-300k/Ant-v5_dan):
+    # is a slow start on Ant-v5 the task's or our TD3's? Stable-Baselines3's TD3 (raw observations),
+    # and dan with raw observations and the machine's speed settings, as the reproduction's
+    "ant-300k": Suite("Ant-v5", 300_000, 10_000, seeds=(0, 1), speed=(), configs={
+        "sb3-td3": [],
+        "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
+    }),
 }
 
 
