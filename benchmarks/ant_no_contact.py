@@ -13,6 +13,5 @@ import gymnasium as gym
 
 ID = "AntNoContactForces-v5"
 
-if ID not in gym.registry:
-    gym.register(id=ID, entry_point="gymnasium.envs.mujoco.ant_v5:AntEnv", max_episode_steps=1000,
-                 kwargs={"include_cfrc_ext_in_observation": False})
+gym.register(id=ID, entry_point="gymnasium.envs.mujoco.ant_v5:AntEnv", max_episode_steps=1000,
+             kwargs={"include_cfrc_ext_in_observation": False})

@@ -95,12 +95,13 @@ class Checkpointer:
 
 
 def checkpoint_step(run_dir: Path) -> int | None:
-    """The step of ``run_dir``'s checkpoint, where a resume starts; None where it has none or it
-    cannot be read (:func:`read_checkpoint` says why)."""
-    try:
-        return int(torch.load(Path(run_dir) / "checkpoint.pt", map_location="cpu", weights_only=True)["step"])
-    except Exception:  # missing or damaged: torch raises many kinds
+    """The step of ``run_dir``'s checkpoint, where a resume starts, read memory-mapped (its tensors
+    are not read); None where it has none. An unreadable file raises what ``torch.load`` raises
+    (:func:`read_checkpoint` says what to do)."""
+    path = Path(run_dir) / "checkpoint.pt"
+    if not path.is_file():
         return None
+    return int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["step"])
 
 
 def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:

@@ -31,6 +31,7 @@ from .config import RESUMABLE_CHANGES, TrainConfig, command_record, read_record,
 from .errors import UserError
 from .experiment import exit_reason
 from .machine import cpu_cores
+from .runlog import RunLogs
 from .runs import merge_worker_folders, read_csv, versions, worker_dirs, write_json
 
 #: Seconds between two merges of the blocks' logs into the run folder (and progress bar updates).
@@ -78,16 +79,26 @@ def run_record(cfg: TrainConfig, run_dir: Path, commands: dict[str, list[Any]]) 
             "versions": versions(), **commands}
 
 
-def slowest_step(blocks: list[Path], since: float, resumed_at: list[int]) -> int:
-    """The step of the block furthest behind: the last row of its progress log once its process
-    has written the log (after ``since``, a ``time.time()``), and at least the step it resumes from
-    (``resumed_at``, one per block); rows past that checkpoint are stale until the resume drops them."""
+def slowest_step(blocks: list[Path]) -> int:
+    """The step of the block furthest behind, from the last row of its progress log."""
     steps = []
-    for b, resumed in zip(blocks, resumed_at, strict=True):
-        path = b / "progress.csv"
-        rows = read_csv(path) if path.is_file() and path.stat().st_mtime >= since else []
-        steps.append(max(int(rows[-1]["step"]) if rows else 0, resumed))
+    for b in blocks:
+        rows = read_csv(b / "progress.csv") if (b / "progress.csv").is_file() else []
+        steps.append(int(rows[-1]["step"]) if rows else 0)
     return min(steps)
+
+
+def drop_rows_past_checkpoints(blocks: list[Path], seeds: list[list[int]]) -> None:
+    """Drop the CSV rows each block wrote after its checkpoint (a kill leaves them), as its resume
+    would: the run's progress bar and merged logs then never show work that is to be redone. A
+    block with an unreadable checkpoint is left as it is; its worker fails and says why."""
+    for block_dir, block_seeds in zip(blocks, seeds, strict=True):
+        try:
+            step = checkpoint_step(block_dir)
+        except Exception:  # torch raises many kinds for a damaged file
+            continue
+        if step is not None:
+            RunLogs(block_dir, block_seeds, tensorboard=False).truncate_after(step)
 
 
 def log_line(run_dir: Path, message: str) -> None:
@@ -110,6 +121,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
     threads = max(1, cpu_cores() // len(blocks))
     run_dir.mkdir(parents=True, exist_ok=True)
     commands = worker_commands(cfg, run_dir)
+    drop_rows_past_checkpoints(blocks, seed_blocks(cfg.seeds, len(blocks)))
     resumed = sum("--resume" in c for c in commands)
     record = command_record(run_dir, resumed=resumed > 0)
     write_json(run_dir / "config.json", run_record(cfg, run_dir, record))
@@ -133,8 +145,6 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
 
     old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
     failed: tuple[int, str] | None = None
-    resumed_at = [checkpoint_step(b) or 0 for b in blocks]
-    since = time.time()
     try:
         for block_dir, command in zip(blocks, commands, strict=True):
             block_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -142,7 +152,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
             outputs.append(out)
             procs.append(subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT,
                                           env={**os.environ, **env}))
-        with tqdm(total=cfg.total_steps, initial=min(resumed_at), unit="step", disable=not cfg.progress,
+        with tqdm(total=cfg.total_steps, initial=slowest_step(blocks), unit="step", disable=not cfg.progress,
                   dynamic_ncols=True, file=sys.stderr) as bar:
             last_merge = time.monotonic()
             while any(p.poll() is None for p in procs):
@@ -158,10 +168,10 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
                         stop_all()
                 if time.monotonic() - last_merge >= MERGE_EVERY_S:
                     merge_worker_folders(run_dir, blocks)
-                    bar.update(slowest_step(blocks, since, resumed_at) - bar.n)
+                    bar.update(slowest_step(blocks) - bar.n)
                     last_merge = time.monotonic()
             merge_worker_folders(run_dir, blocks)
-            bar.update(slowest_step(blocks, since, resumed_at) - bar.n)
+            bar.update(slowest_step(blocks) - bar.n)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -8,8 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-import torch
-
+from ..checkpoint import checkpoint_step
 from ..config import TrainConfig, changed_settings, read_config
 from ..errors import UserError
 from ..runs import worker_dirs
@@ -59,8 +58,7 @@ def run_state(run_dir: Path, cfg: TrainConfig) -> RunState:
     steps = []
     for path in paths:
         try:
-            steps.append(int(torch.load(path, map_location="cpu", weights_only=True, mmap=True)["step"])
-                         if path.is_file() else 0)
+            steps.append(checkpoint_step(path.parent) or 0)
         except Exception as err:  # any unreadable file: torch raises many kinds
             return RunState("conflict", f"{path} cannot be read ({err.__class__.__name__}); delete {run_dir} to "
                             "start the run again")
