@@ -105,9 +105,9 @@ SUITES = {
         "sb3-td3": [],
         "dan-obs-none": ["--actor", "dan", "--obs-norm", "none"],
     }),
-    # the same task without the contact forces in its observation (benchmarks/ant_no_contact.py):
-    # dan with the default standardised observations
-    "ant-no-contact-300k": Suite("ant_no_contact:AntNoContactForces-v5", 300_000, 10_000, seeds=(0, 1), speed=(),
+    # the same task without the contact forces in its observation (mdcsan.envs.VARIANTS): dan with
+    # the default standardised observations
+    "ant-no-contact-300k": Suite("AntNoContactForces-v5", 300_000, 10_000, seeds=(0, 1), speed=(),
                                  configs={"dan": ["--actor", "dan"]}),
 }
 
@@ -202,8 +202,7 @@ def run_suites(names: list[str], root: Path, n_jobs: int, only: list[str] | None
         print(f"{name}: {len(found)} runs to do in {root / name}", flush=True)
         todo += found
     print(f"{n_jobs} at a time", flush=True)
-    path = os.pathsep.join(p for p in (str(Path(__file__).parent), os.environ.get("PYTHONPATH")) if p)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path}  # tasks of benchmarks/
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     running: dict[subprocess.Popen, tuple[str, float, IO[str], str]] = {}  # job, start time, lock, log
     failed = []
 

@@ -50,6 +50,27 @@ def test_spec_and_action_mapping():
     np.testing.assert_allclose(spec.to_env_action(np.array([[-1.0], [0.0], [1.0], [5.0]]))[:, 0], [-2, 0, 2, 2])
 
 
+def test_ant_without_contact_forces_is_ant_v5_observing_positions_and_velocities_only():
+    """The paper's Ant observed 27 values; Ant-v5 by default appends 78 contact forces. The variant
+    moves and rewards exactly as Ant-v5 does, and observes Ant-v5's first 27 values."""
+    ant, variant = make_env("Ant-v5"), make_env("AntNoContactForces-v5")
+    assert variant.observation_space.shape == (27,) and ant.observation_space.shape == (105,)
+    assert variant.spec.max_episode_steps == ant.spec.max_episode_steps == 1000
+    o_ant, o_var = ant.reset(seed=5)[0], variant.reset(seed=5)[0]
+    np.testing.assert_array_equal(o_var, o_ant[:27])
+    rng = np.random.default_rng(1)
+    contact_cost = 0.0
+    for _ in range(200):
+        act = rng.uniform(-1, 1, 8).astype(np.float32)
+        (o_ant, r_ant, term_ant, _, info), (o_var, r_var, term_var, _, _) = ant.step(act), variant.step(act)
+        np.testing.assert_array_equal(o_var, o_ant[:27])
+        assert r_var == r_ant and term_var == term_ant
+        contact_cost -= info["reward_contact"]
+        if term_ant:
+            break
+    assert contact_cost > 0  # the reward the variant shares includes Ant-v5's contact cost
+
+
 @pytest.mark.parametrize("env_id", ["Hopper-v5", "Pendulum-v1"])
 def test_state_round_trip_continues_identically(env_id):
     a, b = make_env(env_id), make_env(env_id)

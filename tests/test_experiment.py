@@ -25,7 +25,7 @@ from mdcsan.experiment import (
     split_seeds,
 )
 
-TASKS = ["Ant-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
+TASKS = ["AntNoContactForces-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
 TINY_TRAIN = """
 [train]
 seeds = [0]

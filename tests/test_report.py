@@ -257,3 +257,4 @@ def test_an_ordering_verdict_reads_the_intervals():
     assert verdict(row(math.nan, math.nan, math.nan, math.nan), row(8, 5, 4, 6)) == \
         {"table_1": "no data", "final": "no data"}
     assert published.task_family("HalfCheetah-v5") == "HalfCheetah"
+    assert published.task_family("AntNoContactForces-v5") == "Ant"  # mdcsan's variant of Ant-v5

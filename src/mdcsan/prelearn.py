@@ -30,7 +30,7 @@ THETA_FILE = "theta.json"
 FIGURE_FILE = "fig5_theta_clusters.png"
 #: Settings of a new pre-learning that differ from ``mdcsan train``'s defaults: the paper's task
 #: and input coding.
-PRELEARN_DEFAULTS: dict[str, Any] = {"env": "Ant-v5", "coding": "pop"}
+PRELEARN_DEFAULTS: dict[str, Any] = {"env": "AntNoContactForces-v5", "coding": "pop"}
 #: The training settings ``mdcsan prelearn`` takes, as flags of ``mdcsan train``.
 PRELEARN_FLAGS = ("env", "seeds", "total_steps", "eval_every", "eval_episodes", "start_steps", "coding", "timesteps",
                   "batch_size", "buffer_size", "actor_lr", "device", "progress")
@@ -114,7 +114,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="number of k-means clusters (default 1, as in the paper)")
     p.add_argument("--force", action="store_true", default=False, help="delete OUT/run and train again")
     add_flags(p, list(PRELEARN_FLAGS), defaults={**PRELEARN_DEFAULTS, "actor_lr": ACTORS["mdc-san"].default_lr},
-              helps={"env": "Gymnasium task to pre-learn on (the paper's: Ant)",
+              helps={"env": "Gymnasium task to pre-learn on (the paper's: Ant, as AntNoContactForces-v5 observes it)",
                      "eval_every": "steps between evaluations, or --total-steps if smaller",
                      "coding": "input coding of the spiking actor",
                      "actor_lr": "learning rate of the actor, theta included"})

@@ -2,8 +2,9 @@
 claims about which actor learns better, checked at the runs' budget.
 
 Published numbers are per actor (our actor names) and task family (the MuJoCo task without its
-version: ``Hopper`` for ``Hopper-v5``), because the sources used gym v3 and Gymnasium v4 tasks.
-They are at 1M steps; our runs usually are not, and the report says at what budget each of ours is.
+version: ``Hopper`` for ``Hopper-v5``, ``Ant`` for ``AntNoContactForces-v5``), because the sources
+used gym v3 and Gymnasium v4 tasks. They are at 1M steps; our runs usually are not, and the report
+says at what budget each of ours is.
 
 An ordering claim ``higher above lower`` is checked per task on two statistics of
 :func:`mdcsan.analysis.report.make_report`'s rows: Table 1's number (the maximum of the seed-averaged
@@ -18,6 +19,8 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from ..envs import VARIANTS
 
 
 @dataclass(frozen=True)
@@ -76,8 +79,9 @@ PAPER_ORDERINGS: tuple[tuple[str, str, str], ...] = (
 
 
 def task_family(task: str) -> str:
-    """``"Hopper-v5"`` -> ``"Hopper"``: the task without its version suffix."""
-    return re.sub(r"-v\d+$", "", task)
+    """``"Hopper-v5"`` -> ``"Hopper"``: the task without its version suffix; a variant mdcsan
+    registers (:data:`mdcsan.envs.VARIANTS`) belongs to the family of the task it varies."""
+    return re.sub(r"-v\d+$", "", VARIANTS.get(task, task))
 
 
 def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
