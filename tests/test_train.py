@@ -61,11 +61,13 @@ def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
     assert a.shape == env.action_space.shape
     assert np.all(a >= env.action_space.low) and np.all(a <= env.action_space.high)
     assert policy.act(np.stack([obs, obs])).shape == (2, *env.action_space.shape)
-    # the saved policy is the one evaluated at the last step: same returns from `eval` and the CSV
+    # the saved policy is the one evaluated at the last step: same returns from `eval` and the CSV,
+    # to float32 rounding (training acts for its seeds in one batch, `eval` for each alone; their
+    # kernels round differently on some CPUs: 3e-6 relative over Pendulum's 200 steps on an AMD EPYC)
     saved = [float(r["return_mean"]) for r in evals if r["step"] == "240"]
     again = mdcsan.evaluate.evaluate_run(run_dir, episodes=2)
     if actor in ("dan", "pop-dan", "mdc-san", "lif-san"):
-        np.testing.assert_allclose([again[3]["return_mean"], again[5]["return_mean"]], saved, rtol=1e-6)
+        np.testing.assert_allclose([again[3]["return_mean"], again[5]["return_mean"]], saved, rtol=1e-4)
 
 
 def test_same_command_twice_gives_identical_evaluations(tmp_path):
