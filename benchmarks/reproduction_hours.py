@@ -53,7 +53,8 @@ def measure(args: argparse.Namespace) -> int:
     for i, c in enumerate(configurations, 1):
         cmd = bench_command(c, args.steps, args.warmup)
         print(f"[{i}/{len(configurations)}] {c.name}: {' '.join(cmd)}", file=sys.stderr, flush=True)
-        done = subprocess.run(cmd, capture_output=True, text=True)
+        # this interpreter's mdcsan, so that the script runs without the environment activated
+        done = subprocess.run([str(Path(sys.executable).with_name("mdcsan")), *cmd[1:]], capture_output=True, text=True)
         if done.returncode != 0:
             print(f"  failed (exit {done.returncode}): {done.stderr.strip()[-500:]}", file=sys.stderr)
             continue

@@ -70,7 +70,9 @@ class TrainConfig:
     """Every setting of a training run; the fields are the flags of ``mdcsan train``. ``protocol``
     names the preset the settings came from: :func:`with_protocol` fills its values in."""
 
-    env: str = field(default="Hopper-v5", metadata=flag("Gymnasium task id", metavar="ID"))
+    env: str = field(default="Hopper-v5", metadata=flag(
+        "Gymnasium task id; mdcsan adds AntNoContactForces-v5, Ant-v5 observing no contact forces, as the paper's Ant",
+        metavar="ID"))
     actor: str = field(default="mdc-san", metadata=flag(f"actor network: {', '.join(ACTORS)}", choices=list(ACTORS)))
     seeds: list[int] = field(default_factory=lambda: [0],
                              metadata=flag("seeds, trained together (default 0)", nargs="+", metavar="S"))
