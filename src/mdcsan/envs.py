@@ -14,10 +14,11 @@ from gymnasium.envs.registration import parse_env_id
 from .errors import UserError
 
 #: Tasks mdcsan registers with Gymnasium on import, each a variant of a Gymnasium task: id -> the
-#: task it varies. ``AntNoContactForces-v5`` is Ant-v5 observing what gym v3's Ant did under
-#: mujoco-py 2 and Ant-v4 by default: positions (without x and y) and velocities, 27 values, not
-#: Ant-v5's default 105 with the contact forces of every body. Its reward is Ant-v5's, contact cost
-#: included. The paper's grids train it for Ant.
+#: task it varies. ``AntNoContactForces-v5`` is Ant-v5 observing what Ant-v4 observes by default,
+#: and all that gym v3's Ant told its learner under MuJoCo 2 (whose contact forces read as zeros):
+#: positions (without x and y) and velocities, 27 values, not Ant-v5's default 105 with the contact
+#: forces of every body. Its reward is Ant-v5's, contact cost included. The paper's grids train it
+#: for Ant.
 VARIANTS: dict[str, str] = {"AntNoContactForces-v5": "Ant-v5"}
 
 gym.register(id="AntNoContactForces-v5", entry_point="gymnasium.envs.mujoco.ant_v5:AntEnv", max_episode_steps=1000,
