@@ -19,10 +19,19 @@ from .errors import UserError
 #: positions (without x and y) and velocities, 27 values, not Ant-v5's default 105 with the contact
 #: forces of every body. Its reward is Ant-v5's, contact cost included. The paper's grids train it
 #: for Ant.
-VARIANTS: dict[str, str] = {"AntNoContactForces-v5": "Ant-v5"}
+VARIANTS: dict[str, str] = {}
 
-gym.register(id="AntNoContactForces-v5", entry_point="gymnasium.envs.mujoco.ant_v5:AntEnv", max_episode_steps=1000,
-             kwargs={"include_cfrc_ext_in_observation": False})
+
+def _register_variant(variant_id: str, base_id: str, **kwargs: object) -> None:
+    """Register ``variant_id`` as ``base_id`` (its class, time limit and settings) with ``kwargs``
+    changed, and record it in :data:`VARIANTS`."""
+    base = gym.spec(base_id)
+    gym.register(id=variant_id, entry_point=base.entry_point, max_episode_steps=base.max_episode_steps,
+                 reward_threshold=base.reward_threshold, kwargs={**base.kwargs, **kwargs})
+    VARIANTS[variant_id] = base_id
+
+
+_register_variant("AntNoContactForces-v5", "Ant-v5", include_cfrc_ext_in_observation=False)
 
 
 @dataclass(frozen=True)
