@@ -28,6 +28,9 @@ from mdcsan.config import read_config
 from mdcsan.runs import EVAL_FIELDS, CsvLog
 from mdcsan.train import prepare_run, read_checkpoint
 
+# its tests share module-scoped runs: one xdist worker runs them all, so each run is made once
+pytestmark = pytest.mark.xdist_group("test_faults")
+
 TESTS = Path(__file__).resolve().parent
 #: One thread per process (the same arithmetic in every process, no contention on small
 #: machines), and this folder importable, so that `test_faults:ID` tasks register themselves.

@@ -44,6 +44,9 @@ from mdcsan.nir_export import (
 from mdcsan.popsan import import_popsan
 from mdcsan.runs import Policy, policy_path, save_policy
 
+# its tests share module-scoped runs: one xdist worker runs them all, so each run is made once
+pytestmark = pytest.mark.xdist_group("test_nir")
+
 REFERENCE = Path(__file__).parents[1].parent / "shared" / "reference" / "popsan-halfcheetah-v3"
 MODEL = REFERENCE / "model0_e100.pt"
 MEAN_VAR = REFERENCE / "model0_e100_mean_var.p"

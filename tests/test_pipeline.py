@@ -7,6 +7,9 @@ import pytest
 
 from mdcsan.cli import main
 
+# its tests share module-scoped runs: one xdist worker runs them all, so each run is made once
+pytestmark = pytest.mark.xdist_group("test_pipeline")
+
 
 @pytest.fixture(scope="module")
 def spiking_run(tmp_path_factory):

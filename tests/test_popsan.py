@@ -22,6 +22,9 @@ from mdcsan.evaluate import evaluate_run
 from mdcsan.popsan import import_popsan, read_checkpoint, read_mean_var
 from mdcsan.replay import NORM_EPS
 
+# its tests share module-scoped runs: one xdist worker runs them all, so each run is made once
+pytestmark = pytest.mark.xdist_group("test_popsan")
+
 REFERENCE = Path(__file__).parents[1].parent / "shared" / "reference" / "popsan-halfcheetah-v3"
 MODEL = REFERENCE / "model0_e100.pt"
 MEAN_VAR = REFERENCE / "model0_e100_mean_var.p"

@@ -12,6 +12,9 @@ from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.prelearn import cluster_run, learned_thetas
 
+# its tests share module-scoped runs: one xdist worker runs them all, so each run is made once
+pytestmark = pytest.mark.xdist_group("test_prelearn")
+
 SHORT = ["--env", "Pendulum-v1", "--total-steps", "200", "--eval-every", "100", "--eval-episodes", "1",
          "--start-steps", "50", "--batch-size", "32", "--buffer-size", "1000", "--no-progress"]
 SPIKING_NEURONS = 256 + 256 + 1 * 10  # Pendulum: hidden 256, 256, output 10 per action dimension

@@ -23,6 +23,9 @@ from mdcsan.experiment.ray_runner import (
     run_grid_ray,
 )
 
+# its tests share one Ray instance of 2 CPUs (module-scoped): one xdist worker runs them all
+pytestmark = pytest.mark.xdist_group("test_ray_backend")
+
 GRID = """
 tasks = ["Pendulum-v1"]
 actors = ["dan", "mdc-san", "pop-dan"]
