@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from mdcsan.actors import ACTORS, make_actor, select_member
+from mdcsan.actors import ACTORS, POP_OUTPUTS, make_actor, select_member
 from mdcsan.coding import CODINGS
 
 OBS, ACT = 11, 3
@@ -35,12 +35,38 @@ def test_sizes_follow_design():
 
 
 @pytest.mark.parametrize("obs_dim,act_dim", [(11, 3), (105, 8), (17, 6)])
-def test_pop_dan_has_exactly_mdc_san_parameters(obs_dim, act_dim):
-    assert n_params(make_actor("pop-dan", obs_dim, act_dim)) == n_params(make_actor("mdc-san", obs_dim, act_dim))
+@pytest.mark.parametrize("pop_output", list(POP_OUTPUTS))
+def test_pop_dan_has_exactly_mdc_san_parameters(obs_dim, act_dim, pop_output):
+    pop_dan = make_actor("pop-dan", obs_dim, act_dim, pop_output=pop_output)
+    assert n_params(pop_dan) == n_params(make_actor("mdc-san", obs_dim, act_dim))
 
 
-@pytest.mark.parametrize("name,options", [("dan", {}), ("pop-dan", {}), ("mdc-san", {}), ("lif-san", {}),
-                                          ("mdc-san", {"neuron": "dn-learnable"})])
+@pytest.mark.parametrize("pop_output,low,high", [("linear", -float("inf"), float("inf")), ("relu", 0.0, float("inf")),
+                                                 ("sigmoid", 0.0, 1.0)])
+def test_pop_dan_output_units_are_what_the_group_decoder_reads(pop_output, low, high):
+    """The readings of Pop-DAN's output populations: the decoder reads linear units, ReLU units
+    (never negative, as firing rates) or sigmoid units (in [0, 1], as firing rates); the action is
+    act_limit * tanh of the decoder's weighted sum of them, a_m = w_m . u_m + b_m."""
+    actor = make_actor("pop-dan", OBS, ACT, act_limit=2.0, seeds=(0, 1), pop_output=pop_output)
+    read = []
+    actor.decoder.register_forward_hook(lambda m, i, o: read.append(i[0]))
+    obs = torch.randn(2, 64, OBS) * 3
+    act = actor(obs)
+    units = read[0]
+    assert units.shape == (2, 64, ACT * 10)
+    assert units.min() >= low and units.max() <= high
+    raw = actor.mlp(actor.encoder(obs))
+    assert (raw < 0).any()  # the units' nonlinearity is what bounds them, not the layer below
+    if pop_output == "linear":
+        assert torch.equal(units, raw)
+    groups = units.reshape(2, 64, ACT, 10)
+    z = (groups * actor.decoder.weight.unsqueeze(1)).sum(-1) + actor.decoder.bias
+    torch.testing.assert_close(act, 2.0 * torch.tanh(z))
+    assert actor.pre_action(obs)[0].shape == (2, 64, ACT)
+
+
+@pytest.mark.parametrize("name,options", [("dan", {}), ("pop-dan", {}), ("pop-dan", {"pop_output": "relu"}),
+                                          ("mdc-san", {}), ("lif-san", {}), ("mdc-san", {"neuron": "dn-learnable"})])
 def test_member_k_equals_one_seed_actor(name, options):
     many = make_actor(name, OBS, ACT, seeds=(4, 7, 9), **options)
     obs = torch.randn(3, 5, OBS)
@@ -93,6 +119,7 @@ def test_pop_coding_computes_layer_one_once():
 
 
 @pytest.mark.parametrize("name,options", [("dan", {}), ("pop-dan", {}), ("mdc-san", {}), ("lif-san", {}),
+                                          *[("pop-dan", {"pop_output": o}) for o in ("relu", "sigmoid")],
                                           *[("mdc-san", {"coding": c}) for c in CODINGS[1:]],
                                           ("mdc-san", {"neuron": "dn-learnable"})])
 def test_gradients_reach_every_parameter(name, options):
@@ -114,6 +141,8 @@ def test_bad_input_names_allowed_values():
         make_actor("mdc-san", OBS, ACT, coding="rate")
     with pytest.raises(ValueError, match="dn, lif"):
         make_actor("mdc-san", OBS, ACT, neuron="izhikevich")
+    with pytest.raises(ValueError, match="linear, relu, sigmoid"):
+        make_actor("pop-dan", OBS, ACT, pop_output="tanh")
     with pytest.raises(ValueError, match="timestep"):
         make_actor("mdc-san", OBS, ACT, timestepz=4)
     actor = make_actor("mdc-san", OBS, ACT, seeds=(0, 1))
@@ -131,3 +160,17 @@ def test_options_are_used():
     assert actor.timesteps == 3 and actor.options["neuron"] == "lif"
     rebuilt = make_actor(actor.name, OBS, ACT, **actor.options)
     assert n_params(rebuilt) == n_params(actor)
+
+
+def test_pop_output_flag_reaches_pop_dan_only():
+    from mdcsan.config import TrainConfig
+    from mdcsan.errors import UserError
+
+    cfg = TrainConfig(actor="pop-dan", pop_output="relu")
+    cfg.validate()
+    assert cfg.actor_options() == {"pop_output": "relu"}
+    for bad, message in ((dict(actor="dan", pop_output="relu"), "--pop-output applies to pop-dan, not to dan"),
+                         (dict(actor="mdc-san", pop_output="relu"), "not to mdc-san"),
+                         (dict(actor="pop-dan", pop_output="tanh"), "unknown --pop-output 'tanh'")):
+        with pytest.raises(UserError, match=message):
+            TrainConfig(**bad).validate()

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import torch
@@ -66,12 +66,20 @@ class Actor(nn.Module, abc.ABC):
     def forward(self, obs: Tensor) -> Tensor:
         return self.forward_with_stats(obs)[0]
 
-    @abc.abstractmethod
     def forward_with_stats(self, obs: Tensor,
                            generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
-        """Actions ``[E, B, act_dim]`` and firing rates ``{layer: [E, B]}`` (spikes per neuron and
-        timestep, per sample; empty for non-spiking actors). ``generator``: where random input
-        spikes are drawn from (torch's global generator when ``None``); deterministic actors ignore it."""
+        """Actions ``[E, B, act_dim]``, ``act_limit * tanh`` of :meth:`pre_action`, and firing rates
+        ``{layer: [E, B]}`` (spikes per neuron and timestep, per sample; empty for non-spiking
+        actors). ``generator``: where random input spikes are drawn from (torch's global generator
+        when ``None``); deterministic actors ignore it."""
+        z, stats = self.pre_action(obs, generator)
+        return self.act_limit * torch.tanh(z), stats
+
+    @abc.abstractmethod
+    def pre_action(self, obs: Tensor,
+                   generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """The pre-tanh action ``[E, B, act_dim]`` for normalised observations ``[E, B, obs_dim]``,
+        and the firing rates of :meth:`forward_with_stats`."""
 
 
 class DAN(Actor):
@@ -87,35 +95,46 @@ class DAN(Actor):
         gens = seed_generators(self.seeds, "actor")
         self.mlp = EnsembleMLP([obs_dim, *hidden_sizes, act_dim], gens)
 
-    def forward_with_stats(self, obs, generator=None):
+    def pre_action(self, obs, generator=None):
         self.check_obs(obs)
-        return self.act_limit * torch.tanh(self.mlp(obs)), {}
+        return self.mlp(obs), {}
+
+
+#: Readings of Pop-DAN's M x J output units, the layer the group decoder reads (docs/design.md,
+#: 'Pop-DAN's output units'): ``linear`` units, ``relu`` units (non-negative like the spiking
+#: actors' firing rates; ReLU is the network's unit) or ``sigmoid`` units (in (0, 1) like a rate).
+POP_OUTPUTS: dict[str, Callable[[Tensor], Tensor]] = {"linear": lambda x: x, "relu": torch.relu,
+                                                      "sigmoid": torch.sigmoid}
 
 
 class PopDAN(Actor):
-    """Population encoder, 256 relu, 256 relu, M*J_out linear, group decoder, tanh. It has exactly
-    the parameters of a fixed-theta spiking actor of the same sizes."""
+    """Population encoder, 256 relu, 256 relu, M*J_out output units (``pop_output``: linear, relu
+    or sigmoid, :data:`POP_OUTPUTS`), group decoder, tanh. It has exactly the parameters of a
+    fixed-theta spiking actor of the same sizes, whatever ``pop_output``."""
 
     name = "pop-dan"
     default_lr = 1e-3
     defaults = {"hidden_sizes": (256, 256), "pop_size": 10, "out_pop_size": 10, "sigma_init": math.sqrt(0.15),
-                "mu_range": (-3.0, 3.0)}
+                "mu_range": (-3.0, 3.0), "pop_output": "linear"}
 
     def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
                  hidden_sizes: Sequence[int] = defaults["hidden_sizes"], pop_size: int = defaults["pop_size"],
                  out_pop_size: int = defaults["out_pop_size"], sigma_init: float = defaults["sigma_init"],
-                 mu_range: Sequence[float] = defaults["mu_range"]) -> None:
+                 mu_range: Sequence[float] = defaults["mu_range"], pop_output: str = defaults["pop_output"]) -> None:
+        if pop_output not in POP_OUTPUTS:
+            raise ValueError(f"unknown pop_output {pop_output!r}; allowed: {', '.join(POP_OUTPUTS)}")
         super().__init__(obs_dim, act_dim, act_limit, seeds,
                          {"hidden_sizes": list(hidden_sizes), "pop_size": pop_size, "out_pop_size": out_pop_size,
-                          "sigma_init": sigma_init, "mu_range": list(mu_range)})
+                          "sigma_init": sigma_init, "mu_range": list(mu_range), "pop_output": pop_output})
         gens = seed_generators(self.seeds, "actor")
         self.encoder = PopEncoder(self.n_seeds, obs_dim, pop_size, tuple(mu_range), sigma_init)
         self.mlp = EnsembleMLP([obs_dim * pop_size, *hidden_sizes, act_dim * out_pop_size], gens)
+        self.output_units = POP_OUTPUTS[pop_output]
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
 
-    def forward_with_stats(self, obs, generator=None):
+    def pre_action(self, obs, generator=None):
         self.check_obs(obs)
-        return self.act_limit * torch.tanh(self.decoder(self.mlp(self.encoder(obs)))), {}
+        return self.decoder(self.output_units(self.mlp(self.encoder(obs)))), {}
 
 
 #: ILC-SAN's intra-layer connections of the output populations and its ablations (docs/design.md,
@@ -313,10 +332,6 @@ class SpikingActor(Actor):
         if self.coding == "pop":
             return a.unsqueeze(1).expand(a.shape[0], self.timesteps, *a.shape[1:])
         return spike_trains(a, self.coding, self.timesteps, self.det_threshold, generator)
-
-    def forward_with_stats(self, obs, generator: torch.Generator | None = None):
-        z, stats = self.pre_action(obs, generator)
-        return self.act_limit * torch.tanh(z), stats
 
     def pre_action(self, obs: Tensor,
                    generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:

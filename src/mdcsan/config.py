@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from .actors import ACTORS, CONNECTIONS, SpikingActor, default_options
+from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, SpikingActor, default_options
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import bf16_matrix_unit, cpu_cores
@@ -38,7 +38,7 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
 LONG_RUN_STEPS = 100_000
 #: Settings passed to the actor as they are (``make_actor``'s options) when given; None is the actor's default.
-ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout")
+ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout", "pop_output")
 #: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
 #: and a wish left to the machine matches any recorded choice.
 MACHINE_SETTINGS = ("precision", "workers")
@@ -115,6 +115,9 @@ class TrainConfig:
         "how a spiking actor reads its output populations: rate (firing rates, group decoder), or the voltage of "
         "non-spiking integrator neurons: last, mean, signed-max (largest magnitude, sign kept) (default: rate, "
         "ilc-san last)", choices=list(READOUTS)))
+    pop_output: str | None = field(default=None, metadata=flag(
+        "pop-dan's M x J output units, which its group decoder reads: linear, relu (non-negative like firing "
+        "rates), sigmoid (in (0, 1) like a rate) (default: linear)", choices=list(POP_OUTPUTS)))
     batch_size: int = field(default=100, metadata=flag("minibatch per seed", metavar="N"))
     buffer_size: int = field(default=1_000_000, metadata=flag("replay capacity per seed", metavar="N"))
     gamma: float = field(default=0.99, metadata=flag("discount"))
@@ -168,7 +171,8 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
-        for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "precision"):
+        for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "pop_output",
+                     "precision"):
             choices = FIELDS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
                 raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; "
@@ -202,6 +206,8 @@ class TrainConfig:
                                                                   for k in SPIKING_SETTINGS):
             raise UserError(f"{', '.join(flag_name(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
                             f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
+        if self.pop_output is not None and self.actor != "pop-dan":
+            raise UserError(f"--pop-output applies to pop-dan, not to {self.actor}")
 
     def actor_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
@@ -398,7 +404,8 @@ def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[st
     (a resume must restate the last two), every other setting where it differs from what ``train``
     would take without its flag: the default, or the value of the ``--protocol`` preset given.
     With ``names``, the flags of those settings only (a resume's: :data:`RESUMABLE_CHANGES`)."""
-    baseline = TrainConfig(**{**with_protocol({"actor": cfg.actor, "protocol": cfg.protocol}), "protocol": None})
+    baseline = dataclasses.replace(TrainConfig(**with_protocol({"actor": cfg.actor, "protocol": cfg.protocol})),
+                                   protocol=None)
     always = ("env", "actor", "seeds", "total_steps", "device")
     flags: list[str] = []
     for name in FIELDS if names is None else names:
