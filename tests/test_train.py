@@ -130,14 +130,21 @@ def test_help_and_bad_input_from_the_shell(tmp_path):
 def test_dan_learns_pendulum(tmp_path):
     """The learning check of the TD3 issue: dan on Pendulum-v1 reaches a mean evaluation return of at
     least -300 within 20k steps, for each of 2 seeds, with the compiled update (``--fused``, the
-    default for long runs)."""
+    default for long runs). The run is trained in stretches of 4k steps, each a ``--resume`` of the
+    last (exact: tests/test_resume.py), and stops at the first stretch after which both seeds have
+    reached -300: the evaluations up to there are those of one 20k-step run, so the verdict is too."""
     run_dir = tmp_path / "pendulum"
-    assert main(["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "20000",
-                 "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--fused",
-                 "--run-dir", str(run_dir), "--no-progress"]) == 0
-    best = {}
-    for r in rows(run_dir / "evaluations.csv"):
-        best[r["seed"]] = max(best.get(r["seed"], -np.inf), float(r["return_mean"]))
+    first = ["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "4000",
+             "--eval-every", "2000", "--eval-episodes", "5", "--start-steps", "1000", "--fused",
+             "--run-dir", str(run_dir), "--no-progress"]
+    best: dict[str, float] = {}
+    for total in range(4000, 20001, 4000):
+        command = first if total == 4000 else ["train", "--resume", str(run_dir), "--total-steps", str(total)]
+        assert main(command) == 0
+        for r in rows(run_dir / "evaluations.csv"):
+            best[r["seed"]] = max(best.get(r["seed"], -np.inf), float(r["return_mean"]))
+        if set(best) == {"0", "1"} and all(v >= -300 for v in best.values()):
+            break
     assert set(best) == {"0", "1"}
     assert all(v >= -300 for v in best.values()), best
 
