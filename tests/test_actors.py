@@ -141,7 +141,7 @@ def test_bad_input_names_allowed_values():
         make_actor("mdc-san", OBS, ACT, coding="rate")
     with pytest.raises(ValueError, match="dn, lif"):
         make_actor("mdc-san", OBS, ACT, neuron="izhikevich")
-    with pytest.raises(ValueError, match="linear, relu, sigmoid"):
+    with pytest.raises(ValueError, match="relu, linear, sigmoid"):
         make_actor("pop-dan", OBS, ACT, pop_output="tanh")
     with pytest.raises(ValueError, match="timestep"):
         make_actor("mdc-san", OBS, ACT, timestepz=4)

@@ -62,7 +62,7 @@ def snapshot(run_dir):
 
 # ----- grids, without training ------------------------------------------------------------------
 @pytest.mark.parametrize("grid, names", [
-    ("paper-main", [f"{t}_{a}" for t in TASKS for a in ("dan", "pop-dan", "mdc-san_pop_dn")]),
+    ("paper-main", [f"{t}_{a}" for t in TASKS for a in ("dan", "pop-dan_relu", "mdc-san_pop_dn")]),
     ("paper-coding", [f"{t}_mdc-san_{c}_dn" for t in TASKS for c in ("pop", "pop-det", "pop-uni", "pop-poi", "poi")]),
     ("paper-neuron", [f"{t}_mdc-san_pop_{n}" for t in TASKS for n in ("dn", "lif")]),
     ("ilc-san", [f"{t}_{a}" for t in TASKS for a in ("lif-san_pop_lif", "mdc-san_pop_dn", "ilc-san_pop-det_lif")]),
@@ -77,7 +77,7 @@ def test_shipped_grids_are_the_papers_experiments(grid, names):
             (list(range(10)), 1_000_000, 10_000, 10, 10_000)
         assert c.name.startswith(f"{cfg.env}_{cfg.actor}")
         if cfg.actor in ("dan", "pop-dan"):
-            assert cfg.coding is None and cfg.neuron is None
+            assert cfg.coding is None and cfg.neuron is None and cfg.pop_output is None
         else:
             assert c.name.endswith(f"_{cfg.coding}_{cfg.neuron}")
     assert sorted(shipped_grids()) == ["ilc-san", "paper-coding", "paper-main", "paper-neuron"]
@@ -136,7 +136,7 @@ def test_scaling_flags(tmp_path, capsys):
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert out.count("start a new run") == 12
-    assert f"mdcsan train --run-dir {runs}/Walker2d-v5_pop-dan --env Walker2d-v5 --actor pop-dan --seeds 3 4 " \
+    assert f"mdcsan train --run-dir {runs}/Walker2d-v5_pop-dan_relu --env Walker2d-v5 --actor pop-dan --seeds 3 4 " \
            "--total-steps 500 --eval-every 500 --device cpu" in out
     assert not runs.exists(), "a dry run creates nothing"
 
@@ -257,3 +257,17 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "12 configurations as 24 runs" in out and out.count("start a new run") == 24
     assert f"--run-dir {runs}/Hopper-v5_dan_seeds5-9 --env Hopper-v5 --actor dan --seeds 5 6 7 8 9 " in out
+
+
+def test_pop_outputs_multiply_pop_dan_only_and_name_its_folders(tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text('tasks = ["Hopper-v5"]\nactors = ["dan", "pop-dan", "mdc-san"]\npop_outputs = ["relu", "linear"]\n')
+    names = [(c.name, c.train.pop_output) for c in expand_grid(load_grid(path))]
+    assert names == [("Hopper-v5_dan", None), ("Hopper-v5_pop-dan_relu", "relu"),
+                     ("Hopper-v5_pop-dan_linear", "linear"), ("Hopper-v5_mdc-san_pop_dn", None)]
+    path.write_text('tasks = ["Hopper-v5"]\nactors = ["pop-dan"]\npop_outputs = ["tanh"]\n')
+    with pytest.raises(UserError, match=r"unknown pop_outputs \['tanh'\]; choose among: relu, linear, sigmoid"):
+        expand_grid(load_grid(path))
+    path.write_text('tasks = ["Hopper-v5"]\nactors = ["pop-dan"]\n[train]\npop_output = "linear"\n')
+    with pytest.raises(UserError, match="'pop_output' is set by the grid's"):
+        expand_grid(load_grid(path))

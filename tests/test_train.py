@@ -164,3 +164,34 @@ def test_training_flushes_subnormal_floats(tmp_path):
         assert float(tiny * 1.0) == 0.0
     finally:
         trainer.close()
+
+
+def test_a_pop_dan_run_recorded_before_pop_output_was_an_option_stays_linear(tmp_path):
+    """Pop-DAN's output units became an option (default relu) after runs with linear ones were
+    published: a run folder whose records lack pop_output loads its policies, resumes and is
+    labelled in reports as the linear Pop-DAN it trained, and a new run records relu."""
+    import torch
+
+    from mdcsan.analysis.report import load_run
+    from mdcsan.config import read_config
+
+    new = train(tmp_path, "new", "--env", "Pendulum-v1", "--actor", "pop-dan", "--seeds", "0")
+    assert json.loads((new / "config.json").read_text())["actor_options"]["pop_output"] == "relu"
+    assert load_run(new).configuration == "pop-dan"
+    old = train(tmp_path, "old", "--env", "Pendulum-v1", "--actor", "pop-dan", "--seeds", "0", "--pop-output", "linear")
+    expected = mdcsan.load_policy(old, seed=0)
+    record = json.loads((old / "config.json").read_text())
+    del record["pop_output"], record["actor_options"]["pop_output"]
+    (old / "config.json").write_text(json.dumps(record))
+    policy_file = old / "policies" / "seed_0.pt"
+    data = torch.load(policy_file, weights_only=True)
+    del data["actor_config"]["options"]["pop_output"]
+    torch.save(data, policy_file)
+    policy = mdcsan.load_policy(old, seed=0)
+    assert policy.actor.options["pop_output"] == "linear"
+    obs = np.linspace(-1, 1, 3, dtype=np.float32)
+    assert np.array_equal(policy.act(obs), expected.act(obs))
+    assert read_config(old).pop_output == "linear"
+    assert load_run(old).configuration == "pop-dan (pop_output=linear)"
+    assert main(["train", "--resume", str(old), "--total-steps", "360", "--no-progress"]) == 0
+    assert json.loads((old / "config.json").read_text())["actor_options"]["pop_output"] == "linear"

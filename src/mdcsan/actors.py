@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar
 
 import torch
@@ -101,21 +101,31 @@ class DAN(Actor):
 
 
 #: Readings of Pop-DAN's M x J output units, the layer the group decoder reads (docs/design.md,
-#: 'Pop-DAN's output units'): ``linear`` units, ``relu`` units (non-negative like the spiking
-#: actors' firing rates; ReLU is the network's unit) or ``sigmoid`` units (in (0, 1) like a rate).
-POP_OUTPUTS: dict[str, Callable[[Tensor], Tensor]] = {"linear": lambda x: x, "relu": torch.relu,
+#: 'Pop-DAN's output units'): ``relu`` units (the default: the unit of every layer but the decoder,
+#: as MDC-SAN's output populations are its neurons), ``linear`` units or ``sigmoid`` units (in
+#: (0, 1) like a firing rate).
+POP_OUTPUTS: dict[str, Callable[[Tensor], Tensor]] = {"relu": torch.relu, "linear": lambda x: x,
                                                       "sigmoid": torch.sigmoid}
+#: Options that records of an actor (config.json's ``actor_options``, policy files) written before
+#: the option existed do not hold, with the value those runs had: Pop-DAN's output units were linear.
+RECORDED_BEFORE: dict[str, dict[str, Any]] = {"pop-dan": {"pop_output": "linear"}}
+
+
+def recorded_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options of actor ``name`` as a run recorded them (``options``), with the value of each
+    option the record predates filled in (:data:`RECORDED_BEFORE`)."""
+    return {**RECORDED_BEFORE.get(name, {}), **options}
 
 
 class PopDAN(Actor):
-    """Population encoder, 256 relu, 256 relu, M*J_out output units (``pop_output``: linear, relu
+    """Population encoder, 256 relu, 256 relu, M*J_out output units (``pop_output``: relu, linear
     or sigmoid, :data:`POP_OUTPUTS`), group decoder, tanh. It has exactly the parameters of a
     fixed-theta spiking actor of the same sizes, whatever ``pop_output``."""
 
     name = "pop-dan"
     default_lr = 1e-3
     defaults = {"hidden_sizes": (256, 256), "pop_size": 10, "out_pop_size": 10, "sigma_init": math.sqrt(0.15),
-                "mu_range": (-3.0, 3.0), "pop_output": "linear"}
+                "mu_range": (-3.0, 3.0), "pop_output": "relu"}
 
     def __init__(self, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
                  hidden_sizes: Sequence[int] = defaults["hidden_sizes"], pop_size: int = defaults["pop_size"],

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, SpikingActor, default_options
+from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, RECORDED_BEFORE, SpikingActor, default_options
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import bf16_matrix_unit, cpu_cores
@@ -117,7 +117,7 @@ class TrainConfig:
         "ilc-san last)", choices=list(READOUTS)))
     pop_output: str | None = field(default=None, metadata=flag(
         "pop-dan's M x J output units, which its group decoder reads: linear, relu (non-negative like firing "
-        "rates), sigmoid (in (0, 1) like a rate) (default: linear)", choices=list(POP_OUTPUTS)))
+        "rates), sigmoid (in (0, 1) like a rate) (default: relu)", choices=list(POP_OUTPUTS)))
     batch_size: int = field(default=100, metadata=flag("minibatch per seed", metavar="N"))
     buffer_size: int = field(default=1_000_000, metadata=flag("replay capacity per seed", metavar="N"))
     gamma: float = field(default=0.99, metadata=flag("discount"))
@@ -273,8 +273,11 @@ def given_settings(args: argparse.Namespace) -> dict[str, Any]:
 def from_record(record: dict[str, Any]) -> TrainConfig:
     """The settings in a ``config.json`` record (or a checkpoint's); keys that are no setting are
     ignored, and settings added since the record was written count at the values such a run had
-    (:data:`RECORD_DEFAULTS`, else the defaults)."""
-    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in record.items() if k in FIELDS}})
+    (:data:`RECORD_DEFAULTS`; an actor's option, :data:`~mdcsan.actors.RECORDED_BEFORE`; else the
+    defaults)."""
+    settings = {k: v for k, v in record.items() if k in FIELDS}
+    before = RECORDED_BEFORE.get(settings.get("actor", TrainConfig.actor), {})
+    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in before.items() if k in FIELDS}, **settings})
 
 
 def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .actors import Actor, make_actor
+from .actors import Actor, make_actor, recorded_options
 from .envs import to_bounds
 from .errors import UserError
 from .replay import ReplayStore
@@ -346,7 +346,7 @@ def _load_policy_file(path: Path) -> Policy:
         raise UserError(f"{path} is not an mdcsan policy file (format {POLICY_FORMAT} expected)")
     cfg = data["actor_config"]
     actor = make_actor(cfg["name"], cfg["obs_dim"], cfg["act_dim"], cfg["act_limit"], (data["seed"],),
-                       **cfg["options"])
+                       **recorded_options(cfg["name"], cfg["options"]))
     actor.load_state_dict(data["state_dict"])
     return Policy(actor, data["obs_mean"].numpy(), data["obs_var"].numpy(), data["act_low"].numpy(),
                   data["act_high"].numpy(), data["env"], int(data["seed"]), data["clip"], data["eps"],

@@ -36,7 +36,7 @@ from matplotlib import colormaps
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from ..actors import ACTORS, default_options
+from ..actors import ACTORS, default_options, recorded_options
 from ..config import TrainConfig, read_record, with_protocol
 from ..errors import UserError
 from . import energy, published
@@ -111,6 +111,7 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     options = config.get("actor_options") or {}
     if not isinstance(options, dict):
         raise UserError(f"'actor_options' in {config_path} must be a JSON object")
+    options = recorded_options(config["actor"], options)
     evaluations = _read_evaluations(run_dir, config.get("seeds"))
     if until is not None:
         evaluations = [e for e in evaluations if e["step"] <= until]

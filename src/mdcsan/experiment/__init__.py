@@ -7,6 +7,7 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     actors = ["dan", "mdc-san"]                 # `mdcsan train --actor` names
     codings = ["pop", "poi"]                    # optional, spiking actors only (default: the actor's)
     neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's)
+    pop_outputs = ["relu", "linear"]            # optional, pop-dan only (default: the actor's)
 
     [train]                                     # optional: any other `mdcsan train` setting
     seeds = [0, 1, 2]                           # (flag name with '_' for '-'), shared by all
@@ -14,9 +15,10 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
 
 The configurations are the product tasks x actors x codings x neurons, in that order; codings,
 neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) do not apply to,
-nor multiply, the non-spiking actors (``dan``, ``pop-dan``). Each configuration is one ``mdcsan
-train`` process training all seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being
-``TASK_ACTOR`` or ``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``). Grids that
+nor multiply, the non-spiking actors (``dan``, ``pop-dan``), and ``pop_outputs`` (``--pop-output``)
+multiplies ``pop-dan`` only. Each configuration is one ``mdcsan train`` process training all
+seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR``,
+``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``) or ``TASK_pop-dan_OUTPUT``. Grids that
 share a configuration with the same settings share its run folder.
 
 Running a grid again does only what is missing: a run whose checkpoint has reached its total steps

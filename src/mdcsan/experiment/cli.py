@@ -28,7 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "does not stop the others. Ends with a summary; the exit status is 1 when a configuration failed.",
         epilog="Shipped grids (the paper's protocol: seeds 0-9, 1M steps, evaluation every 10k steps over 10 "
         "episodes, 10k random start steps): " + "; ".join(shipped) + ". A grid file is TOML: tasks = [...], "
-        "actors = [...], optional codings = [...] and neurons = [...] (spiking actors only), and a [train] table "
+        "actors = [...], optional codings = [...] and neurons = [...] (spiking actors only) and pop_outputs = [...] "
+        "(pop-dan only), and a [train] table "
         "of other `mdcsan train` settings (seeds, total_steps, eval_every, ...).")
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",

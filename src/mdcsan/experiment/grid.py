@@ -19,16 +19,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..actors import ACTORS, SpikingActor, default_options
+from ..actors import ACTORS, POP_OUTPUTS, SpikingActor, default_options
 from ..coding import CODINGS
 from ..config import HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
 from ..errors import UserError
 from ..neurons import NEURON_KINDS
 
 #: Top-level keys of a grid file.
-GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "train")
+GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "pop_outputs", "train")
 #: Training settings that the grid's axes set; they cannot appear in ``[train]``.
-AXIS_SETTINGS = ("env", "actor", "coding", "neuron")
+AXIS_SETTINGS = ("env", "actor", "coding", "neuron", "pop_output")
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     """The grid's configurations (see :mod:`mdcsan.experiment`), checked as ``mdcsan train``
     checks its flags; any mistake raises :class:`UserError` naming the grid and the key. The
     spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) are dropped for the other
-    actors."""
+    actors; ``pop_outputs`` multiplies ``pop-dan`` only."""
     label = f"grid {grid.get('name', '')}".rstrip()
     unknown = sorted(set(grid) - set(GRID_KEYS))
     if unknown:
@@ -78,21 +78,23 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     actors = _names(grid, "actors", label, required=True, allowed=ACTORS)
     codings = _names(grid, "codings", label, allowed=CODINGS)
     neurons = _names(grid, "neurons", label, allowed=NEURON_KINDS)
+    pop_outputs = _names(grid, "pop_outputs", label, allowed=POP_OUTPUTS)
     train = _train_settings(grid.get("train", {}), label)
     configurations = []
     for task in tasks:
         for actor in actors:
+            defaults = default_options(actor)
             if issubclass(ACTORS[actor], SpikingActor):
                 settings = train
-                defaults = default_options(actor)
-                pairs: list[tuple[str | None, str | None]] = [
-                    (c, n) for c in codings or [defaults["coding"]] for n in neurons or [defaults["neuron"]]]
+                axes: list[tuple[str | None, str | None, str | None]] = [
+                    (c, n, None) for c in codings or [defaults["coding"]] for n in neurons or [defaults["neuron"]]]
             else:
                 settings = {k: v for k, v in train.items() if k not in SPIKING_SETTINGS}
-                pairs = [(None, None)]
-            for coding, neuron in pairs:
+                outputs: list[str | None] = [*pop_outputs] if actor == "pop-dan" and pop_outputs else [None]
+                axes = [(None, None, o) for o in outputs]
+            for coding, neuron, pop_output in axes:
                 cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
-                                                   **copy.deepcopy(settings)}))
+                                                   "pop_output": pop_output, **copy.deepcopy(settings)}))
                 configurations.append(Configuration(run_name(cfg), cfg))
     names = [c.name for c in configurations]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -106,11 +108,14 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
 
 def run_name(cfg: TrainConfig) -> str:
     """The run folder name of a configuration: ``TASK_ACTOR``, plus ``_CODING_NEURON`` for a
-    spiking actor, each part reduced to letters, digits, '.' and '-'."""
+    spiking actor and ``_OUTPUT`` (its output units) for ``pop-dan``, each part reduced to letters,
+    digits, '.' and '-'."""
     parts = [cfg.env, cfg.actor]
+    defaults = default_options(cfg.actor)
     if issubclass(ACTORS[cfg.actor], SpikingActor):
-        defaults = default_options(cfg.actor)
         parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
+    if cfg.actor == "pop-dan":
+        parts.append(cfg.pop_output or defaults["pop_output"])
     return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
 
 
@@ -184,7 +189,8 @@ def _train_settings(table: Any, label: str) -> dict[str, Any]:
     settings = {}
     for key, value in table.items():
         if key in AXIS_SETTINGS:
-            raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings and neurons, not in [train]")
+            raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings, neurons and "
+                            "pop_outputs, not in [train]")
         if key not in HINTS:
             raise UserError(f"{label}: [train] has an unknown setting '{key}'; the settings are the flags of "
                             "`mdcsan train` with '_' for '-' (see mdcsan train --help)")
