@@ -141,6 +141,22 @@ def test_scaling_flags(tmp_path, capsys):
     assert not runs.exists(), "a dry run creates nothing"
 
 
+def test_one_task_of_a_shipped_grid_with_envs(tmp_path, capsys):
+    """`--envs` keeps the configurations of the tasks named, so one task of a grid reproduces with
+    one command; a task the grid lacks is refused, listing the grid's tasks."""
+    runs = tmp_path / "runs"
+    assert main(["experiment", "paper-main", "--envs", "Hopper-v5", "--seeds", "0", "1", "--runs-dir", str(runs),
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "experiment paper-main: 3 configurations" in out
+    assert [line.split(": ")[0].split("] ")[1] for line in out.splitlines() if line.startswith("[")] == \
+        ["Hopper-v5_dan", "Hopper-v5_pop-dan_relu", "Hopper-v5_mdc-san_pop_dn"]
+    assert "--seeds 0 1 --total-steps 1000000" in out
+    assert main(["experiment", "paper-main", "--envs", "Hopper-v5", "Swimmer-v5", "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "--envs Swimmer-v5: the grid has no such task" in err and "Walker2d-v5" in err and err.count("\n") == 1
+
+
 def test_train_flags_give_back_the_configuration(tmp_path):
     """The command a job runs parses, through `mdcsan train`'s own parser, to its configuration."""
     configurations = [c for g in shipped_grids() for c in scale(expand_grid(load_grid(g)), 1000, [2])]

@@ -28,9 +28,9 @@ missing one is started. A folder holding a run with other settings is reported, 
 What to run is kept apart from how, one module each, every one importing only those listed before
 it:
 
-- :mod:`~mdcsan.experiment.grid`: :func:`load_grid`, :func:`expand_grid`, :func:`scale` and
-  :func:`split_seeds` give :class:`Configuration` s; :func:`mdcsan.config.train_flags` their ``mdcsan train``
-  flags.
+- :mod:`~mdcsan.experiment.grid`: :func:`load_grid`, :func:`expand_grid`, :func:`select_tasks`,
+  :func:`scale` and :func:`split_seeds` give :class:`Configuration` s;
+  :func:`mdcsan.config.train_flags` their ``mdcsan train`` flags.
 - :mod:`~mdcsan.experiment.state`: :func:`run_state` says what a run folder needs
   (:class:`RunState`).
 - :mod:`~mdcsan.experiment.process`: the lock a configuration trains under
@@ -55,6 +55,7 @@ from .grid import (
     load_grid,
     run_name,
     scale,
+    select_tasks,
     shipped_grids,
     split_seeds,
 )
@@ -68,5 +69,5 @@ __all__ = [
     "AXIS_SETTINGS", "GRID_KEYS", "RUNNABLE", "Action", "Backend", "Configuration", "GridResult", "Job",
     "LocalBackend", "LocalRunner", "Outcome", "RayRunner", "RunState", "Runner", "Status", "claim_lock",
     "exit_reason", "expand_grid", "last_line", "load_grid", "plan", "relay", "run_grid", "run_grid_ray", "run_name",
-    "run_state", "scale", "settle", "shipped_grids", "split_seeds", "trained",
+    "run_state", "scale", "select_tasks", "settle", "shipped_grids", "split_seeds", "trained",
 ]

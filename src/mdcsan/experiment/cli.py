@@ -8,7 +8,7 @@ import argparse
 import shlex
 from pathlib import Path
 
-from .grid import expand_grid, load_grid, scale, shipped_grids, split_seeds
+from .grid import expand_grid, load_grid, scale, select_tasks, shipped_grids, split_seeds
 from .jobs import Runner, plan
 from .local import LocalRunner
 from .ray_runner import RayRunner
@@ -34,6 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",
                    help="steps per seed instead of the grid's; evaluation every min(eval_every, N) steps")
+    p.add_argument("--envs", nargs="+", metavar="TASK",
+                   help="only the configurations of these of the grid's tasks (default: all), e.g. --envs Hopper-v5")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds instead of the grid's")
     p.add_argument("--seeds-per-run", type=int, metavar="K",
                    help="train each configuration's seeds as runs of at most K seeds (folders NAME_seedsA-B), one "
@@ -59,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan experiment`` from parsed arguments; returns the exit status."""
     grid = load_grid(args.grid)
-    configurations = scale(expand_grid(grid), args.total_steps, args.seeds)
+    configurations = scale(select_tasks(expand_grid(grid), args.envs), args.total_steps, args.seeds)
     jobs = plan(split_seeds(configurations, args.seeds_per_run), args.runs_dir)
     runs = f" as {len(jobs)} runs" if len(jobs) != len(configurations) else ""
     print(f"experiment {grid['name']}: {len(configurations)} configurations{runs} in {args.runs_dir}")

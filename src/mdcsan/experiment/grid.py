@@ -138,6 +138,18 @@ def scale(configurations: Sequence[Configuration], total_steps: int | None = Non
     return out
 
 
+def select_tasks(configurations: Sequence[Configuration], tasks: Sequence[str] | None) -> list[Configuration]:
+    """The configurations of the tasks ``tasks`` (all for ``None``), in the grid's order; a task
+    the grid does not have raises :class:`UserError` listing those it has."""
+    if tasks is None:
+        return list(configurations)
+    have = list(dict.fromkeys(c.train.env for c in configurations))
+    missing = [t for t in tasks if t not in have]
+    if missing:
+        raise UserError(f"--envs {' '.join(missing)}: the grid has no such task; its tasks: {', '.join(have)}")
+    return [c for c in configurations if c.train.env in tasks]
+
+
 def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
     """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
     ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
