@@ -174,3 +174,23 @@ def test_pop_output_flag_reaches_pop_dan_only():
                          (dict(actor="pop-dan", pop_output="tanh"), "unknown --pop-output 'tanh'")):
         with pytest.raises(UserError, match=message):
             TrainConfig(**bad).validate()
+
+
+@pytest.mark.parametrize("name", list(ACTORS))
+def test_a_one_seed_actor_is_a_plain_module_of_b_by_obs_dim(name):
+    """For use in one's own training code: a one-seed actor maps [B, obs_dim] to [B, act_dim], the
+    same actions as its [1, B, obs_dim] call, and its gradients reach every parameter."""
+    actor = make_actor(name, OBS, ACT, act_limit=2.0)
+    obs = torch.randn(6, OBS)
+    act = actor(obs)
+    assert act.shape == (6, ACT) and act.abs().max() <= 2.0
+    torch.manual_seed(1)
+    a, rates = actor.forward_with_stats(obs)
+    torch.manual_seed(1)
+    b, rates_e = actor.forward_with_stats(obs.unsqueeze(0))
+    assert torch.equal(a, b[0]) and all(torch.equal(rates[k], rates_e[k][0]) for k in rates_e)
+    actor(obs).sum().backward()
+    assert all(p.grad is not None for p in actor.parameters())
+    two = make_actor(name, OBS, ACT, seeds=(0, 1))
+    with pytest.raises(ValueError, match=r"\[2, B, 11\]"):
+        two(obs)

@@ -195,3 +195,31 @@ def test_a_pop_dan_run_recorded_before_pop_output_was_an_option_stays_linear(tmp
     assert load_run(old).configuration == "pop-dan (pop_output=linear)"
     assert main(["train", "--resume", str(old), "--total-steps", "360", "--no-progress"]) == 0
     assert json.loads((old / "config.json").read_text())["actor_options"]["pop_output"] == "linear"
+
+
+def test_training_from_python_takes_the_clis_settings_and_checks(tmp_path):
+    """mdcsan.train_run: a TrainConfig and/or keywords (the flags' names), the same defaults and
+    checks as `mdcsan train`; it returns the run folder, resumes it, and refuses what the CLI does."""
+    from mdcsan.config import TrainConfig
+
+    base = TrainConfig(env="Pendulum-v1", actor="dan", seeds=[0, 1], total_steps=240, eval_every=120,
+                       eval_episodes=2, start_steps=80, batch_size=32, buffer_size=2000, log_every=60, progress=False)
+    run = mdcsan.train_run(base, tmp_path / "api", seeds=[3])
+    assert run == tmp_path / "api"
+    record = json.loads((run / "config.json").read_text())
+    assert (record["seeds"], record["total_steps"], record["actor"]) == ([3], 240, "dan")
+    cli = train(tmp_path, "cli", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "3")
+    def strip(rs):
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+
+    assert strip(rows(run / "evaluations.csv")) == strip(rows(cli / "evaluations.csv"))
+    assert mdcsan.train_run(resume=run, total_steps=360) == run
+    assert [r["step"] for r in rows(run / "evaluations.csv")] == ["120", "240", "360"]
+    with pytest.raises(mdcsan.UserError, match=r"unknown settings \['learning_rate'\]"):
+        mdcsan.train_run(base, tmp_path / "x", learning_rate=1e-3)
+    with pytest.raises(mdcsan.UserError, match="--resume"):
+        mdcsan.train_run(base, run)
+    with pytest.raises(mdcsan.UserError, match="--eval-every 120 is larger than --total-steps 60"):
+        mdcsan.train_run(base, tmp_path / "y", total_steps=60)
+    with pytest.raises(mdcsan.UserError, match="not a config"):
+        mdcsan.train_run(base, resume=run)

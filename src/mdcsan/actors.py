@@ -58,9 +58,10 @@ class Actor(nn.Module, abc.ABC):
 
     def check_obs(self, obs: Tensor) -> None:
         if obs.ndim != 3 or obs.shape[0] != self.n_seeds or obs.shape[2] != self.obs_dim:
+            one = f" (or [B, {self.obs_dim}] for a one-seed actor)" if self.n_seeds == 1 else ""
             raise ValueError(
                 f"{self.name} expects observations of shape [E, B, obs_dim] = "
-                f"[{self.n_seeds}, B, {self.obs_dim}], got {list(obs.shape)}"
+                f"[{self.n_seeds}, B, {self.obs_dim}]{one}, got {list(obs.shape)}"
             )
 
     def forward(self, obs: Tensor) -> Tensor:
@@ -71,9 +72,14 @@ class Actor(nn.Module, abc.ABC):
         """Actions ``[E, B, act_dim]``, ``act_limit * tanh`` of :meth:`pre_action`, and firing rates
         ``{layer: [E, B]}`` (spikes per neuron and timestep, per sample; empty for non-spiking
         actors). ``generator``: where random input spikes are drawn from (torch's global generator
-        when ``None``); deterministic actors ignore it."""
-        z, stats = self.pre_action(obs, generator)
-        return self.act_limit * torch.tanh(z), stats
+        when ``None``); deterministic actors ignore it. A one-seed actor also takes ``[B, obs_dim]``
+        and then returns ``[B, act_dim]`` and ``{layer: [B]}``, for use as a plain module."""
+        plain = obs.ndim == 2 and self.n_seeds == 1
+        z, stats = self.pre_action(obs.unsqueeze(0) if plain else obs, generator)
+        a = self.act_limit * torch.tanh(z)
+        if plain:
+            return a[0], {k: r[0] for k, r in stats.items()}
+        return a, stats
 
     @abc.abstractmethod
     def pre_action(self, obs: Tensor,

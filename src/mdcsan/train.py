@@ -32,6 +32,7 @@ from .actors import make_actor, select_member
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
 from .collect import Collector, NonFiniteError
 from .config import (
+    FIELDS,
     RESUMABLE_CHANGES,
     TrainConfig,
     add_flags,
@@ -50,11 +51,21 @@ from .td3 import TD3, TD3Config
 from .torch_ops import compile_static
 from .workers import run_workers
 
-__all__ = ["DiskFullError", "NonFiniteError", "Trainer", "prepare_run", "read_checkpoint"]
+__all__ = ["DiskFullError", "NonFiniteError", "TrainingStopped", "Trainer", "prepare_run", "read_checkpoint",
+           "train_folder", "train_run"]
 
 
 class DiskFullError(UserError):
     """The disk holding the run folder is full; the last complete checkpoint is kept."""
+
+
+class TrainingStopped(Exception):
+    """SIGINT or SIGTERM stopped a run at a checkpoint; ``train_run(resume=run_dir)`` continues it."""
+
+    def __init__(self, run_dir: Path, status: int) -> None:
+        super().__init__(f"{signal.Signals(status - 128).name} stopped the run in {run_dir} at a checkpoint; "
+                         f"mdcsan.train_run(resume={str(run_dir)!r}) continues it")
+        self.run_dir, self.status = run_dir, status
 
 
 def is_disk_full(err: OSError) -> bool:
@@ -343,35 +354,85 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``mdcsan train``: start or resume a run; the exit status (0, or 128 + a stopping signal)."""
-    given = given_settings(args)
-    resume = getattr(args, "resume", None)
-    run_dir = getattr(args, "run_dir", None)
-    if resume is not None and getattr(args, "force", False):
+    status, run_dir = train_folder(given_settings(args), getattr(args, "run_dir", None), getattr(args, "resume", None),
+                                   getattr(args, "force", False))
+    if status == 0:
+        print(f"run folder: {run_dir}")
+    return status
+
+
+def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Path | None = None,
+                 force: bool = False) -> tuple[int, Path]:
+    """Start a run in ``run_dir`` (default ``runs/ENV-ACTOR``) with the settings ``given``
+    (:class:`~mdcsan.config.TrainConfig` fields; the others take their defaults), or continue the
+    one in ``resume`` from its checkpoint, with the machine's speed choices (worker processes,
+    precision) for those left open. What ``mdcsan train`` and :func:`mdcsan.train` run. Returns the
+    exit status (0, or 128 + the signal that stopped it at a checkpoint) and the run folder.
+
+    Raises:
+        UserError: bad settings, a folder that holds a run (without ``force``), a missing or
+            damaged checkpoint (with ``resume``), a full disk.
+    """
+    if resume is not None and force:
         raise UserError("--resume continues a run and --force deletes it: give one of them")
     if resume is not None and run_dir is not None and Path(run_dir).resolve() != Path(resume).resolve():
         raise UserError(f"--resume {resume} and --run-dir {run_dir} name different folders: give --resume alone")
-    cfg = resolve_config(given, resume)
-    run_dir = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
+    cfg = resolve_config(given, None if resume is None else Path(resume))
+    folder = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
     layout, notes = machine_settings(cfg)
     if layout.workers and layout.workers > 1:
         layout.validate()
         if resume is None:
-            clear_run_dir(run_dir, getattr(args, "force", False))
-        status = run_workers(layout, run_dir, notes)
-        if status == 0:
-            print(f"run folder: {run_dir}")
-        return status
+            clear_run_dir(folder, force)
+        return run_workers(layout, folder, notes), folder
     try:
-        trainer = prepare_run(cfg, run_dir, resume=resume is not None, force=getattr(args, "force", False))
+        trainer = prepare_run(cfg, folder, resume=resume is not None, force=force)
     except KeyboardInterrupt:
         print("mdcsan train: interrupted before training began", file=sys.stderr)
-        return 128 + int(signal.SIGINT)
+        return 128 + int(signal.SIGINT), folder
     with trainer:
         try:
             status = trainer.train()
         except NonFiniteError as err:
             trainer.log(str(err))
             raise
-    if status == 0:
-        print(f"run folder: {run_dir}")
-    return status
+    return status, folder
+
+
+def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = None, *,
+              resume: str | Path | None = None, force: bool = False, **settings: Any) -> Path:
+    """Train a run from Python, as ``mdcsan train`` does from the shell, and return its run folder.
+
+    The settings are :class:`~mdcsan.config.TrainConfig`'s fields, the flags' names with ``_``
+    (``total_steps=20_000`` for ``--total-steps 20000``), given as ``config``, as keywords, or both
+    (keywords win); those left out take ``mdcsan train``'s defaults, and the same checks apply.
+    ``resume`` continues the run in that folder from its checkpoint (keywords may then change only
+    what a resume may: ``total_steps``, ``device``, ...). The run folder is ``run_dir``, default
+    ``runs/ENV-ACTOR``; an existing run there is refused unless ``force``.
+
+    Example::
+
+        run = mdcsan.train_run(env="Hopper-v5", actor="mdc-san", seeds=[0, 1], total_steps=2000,
+                               start_steps=1000, eval_every=1000, eval_episodes=2, run_dir="runs/hopper")
+        policy = mdcsan.load_policy(run, seed=0)
+
+    Raises:
+        UserError: an unknown or bad setting, a folder that holds a run (without ``force``), a
+            missing or damaged checkpoint (with ``resume``), a full disk.
+        TrainingStopped: SIGINT (Ctrl-C, a notebook's interrupt) or SIGTERM stopped the run; it
+            finished the step and wrote a checkpoint first.
+    """
+    unknown = sorted(set(settings) - set(FIELDS))
+    if unknown:
+        raise UserError(f"unknown settings {unknown}; the settings are TrainConfig's fields: {', '.join(FIELDS)}")
+    if config is not None and resume is not None:
+        raise UserError("resume continues a run with its own settings: give the changes as keywords, not a config")
+    # a config gives the fields it sets apart from the defaults, so that a --protocol preset fills the rest
+    defaults = dataclasses.asdict(TrainConfig())
+    chosen = {k: v for k, v in dataclasses.asdict(config).items() if v != defaults[k]} if config is not None else {}
+    given = {**chosen, **settings}
+    status, folder = train_folder(given, None if run_dir is None else Path(run_dir),
+                                  None if resume is None else Path(resume), force)
+    if status != 0:
+        raise TrainingStopped(folder, status)
+    return folder
