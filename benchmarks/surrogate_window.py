@@ -2,7 +2,7 @@
 
 For each seed's saved policy of a run folder, on the states its own noise-free rollouts visit:
 per layer, the fraction of neuron-steps whose membrane potential lies inside the pseudo-gradient
-window (|V - V_th| < window, Eq. 11: elsewhere dO/dV = 0), the fraction of neurons whose spike
+window (|V - V_th| < window, Eq. 9: elsewhere dO/dV = 0), the fraction of neurons whose spike
 count is the same on every state (they make the actor's output independent of its input), the mean
 firing rate; and the fraction of saturated actions (|a| > 0.99, where tanh passes no gradient
 either). A layer with no neuron-step in the window passes no gradient to the layers below it: the

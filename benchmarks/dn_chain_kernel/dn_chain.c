@@ -6,7 +6,7 @@
  *   V_t = V_r + (V_r^2 - V_r - U_r + C_t)            (Eq. 7)
  *   U_t = U_r + (theta_v V_r - theta_u U_r)          (Eq. 8)
  *   O_t = V_t > V_th
- * with the rectangular pseudo-gradient dO/dV = 1[|V - V_th| < window] (Eq. 11) backward.
+ * with the rectangular pseudo-gradient dO/dV = 1[|V - V_th| < window] (Eq. 9) backward.
  *
  * Layout: E independent blocks (the seeds), each of M = batch x neurons contiguous elements per
  * step. The input is x[e][m] (one input for every step, `constant`) or x[e][t][m]; spikes and

@@ -255,7 +255,7 @@ class IntraLayer(nn.Module):
 #: coding with ``pop_size`` Gaussian receptive fields per observation dimension (Eq. 1), 2nd-order
 #: dynamic neurons with theta* (Eqs. 7-8), T = 5 timesteps, two hidden layers of 256, an output
 #: population of ``out_pop_size`` neurons per action dimension read by its firing rate, spikes at
-#: ``threshold`` with a pseudo-gradient window of ``window`` (Eq. 11). :class:`LIFSAN` and
+#: ``threshold`` with a pseudo-gradient window of ``window`` (Eq. 9). :class:`LIFSAN` and
 #: :class:`ILCSAN` override some (their ``defaults``).
 SPIKING_DEFAULTS: dict[str, Any] = {
     "coding": "pop", "neuron": "dn", "timesteps": 5, "pop_size": 10, "out_pop_size": 10,

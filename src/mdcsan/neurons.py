@@ -30,7 +30,7 @@ LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
 
 def spike(v: Tensor, threshold: float = 0.5, window: float = 0.5, surrogate: bool = True) -> Tensor:
     """Spikes ``O = (v > threshold)`` as floats, whose gradient is the paper's rectangular
-    pseudo-gradient (Eq. 11): ``dO/dV = 1 if |v - threshold| < window else 0``.
+    pseudo-gradient (Eq. 9): ``dO/dV = 1 if |v - threshold| < window else 0``.
 
     Written as ``H(v - th) + z(v) * (v - sg(v))``, with ``sg`` stop-gradient: the second term is
     exactly zero in the forward pass and carries ``z(v)`` backward. Plain tensor operations, so
@@ -293,7 +293,7 @@ class _DNChain(torch.autograd.Function):
     """T steps of :func:`dn_step` from zero state. Forward: the same step function without autograd
     (and without the surrogate term), keeping only V of every step (and U for a learnable theta).
     Backward: the reverse-time adjoint recursion of Algorithm 1 lines 7-14 with the pseudo-gradient
-    ``z(V) = 1[|V - V_th| < window]`` (Eq. 11), derived by hand, so that nothing else is stored or
+    ``z(V) = 1[|V - V_th| < window]`` (Eq. 9), derived by hand, so that nothing else is stored or
     re-read (the autograd version saves a dozen tensors per step).
 
     With ``recurrent`` weights (:func:`run_layer`), the spikes O_t also enter step t+1's input
