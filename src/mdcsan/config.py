@@ -95,7 +95,8 @@ class TrainConfig:
         "default: every observation as it arrives, episodes' final ones included)", metavar="K"))
     protocol: str | None = field(default=None, metadata=flag(
         "set another codebase's conventions at once, beneath the flags given: popsan = --update-start 1000 "
-        "--update-every 50 --norm-every 50 --obs-norm clip, and --det-threshold 0.999 for spiking actors",
+        "--update-every 50 --norm-every 50 --obs-norm clip --precision fp32, and --det-threshold 0.999 for spiking "
+        "actors",
         choices=list(PROTOCOLS)))
     coding: str | None = field(default=None, metadata=flag(
         f"input coding of a spiking actor: {', '.join(CODINGS)} (default: the actor's)", choices=list(CODINGS)))

@@ -606,9 +606,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export-nir", help="write a trained spiking actor as a NIR graph (neuromorphic hardware)",
         description="Write one seed's trained spiking actor (LIF neurons: lif-san, ilc-san, or an imported PopSAN "
-        "actor) as a NIR file (HDF5; the nir package reads it, and snnTorch, Norse, Lava-DL, Rockpool, Sinabs, Spyx "
-        "import it): its layers as Affine + CubaLIF nodes, with the discrete LIF decays turned into CubaLIF time "
-        "constants for the time step --dt; intra-layer weights as a recurrent Linear edge on the output layer (their "
+        "actor) as a NIR file (HDF5; the nir package reads it, and snnTorch imports it, tested; Lava-DL, Rockpool, "
+        "Sinabs and Spyx read NIR, not run here): its layers as Affine + CubaLIF nodes, with the discrete LIF "
+        "decays turned into CubaLIF time constants for the time step --dt; intra-layer weights as a recurrent "
+        "Linear edge on the output layer (their "
         "bias in its Affine); a voltage readout as an Affine into I (or LI) integrator nodes. Observation "
         "normalisation, the population encoder, the input coding and the rate decoder or the voltage statistic run "
         "on the host; their parameters and the run's observation statistics are the file's metadata.")
