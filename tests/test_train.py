@@ -27,6 +27,11 @@ def rows(path):
         return list(csv.DictReader(f))
 
 
+def strip(rs):
+    """CSV rows without their wall-clock column, which differs between identical runs."""
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+
+
 @pytest.mark.parametrize("env_id", ["Hopper-v5", "Pendulum-v1"])
 @pytest.mark.parametrize("actor", ["mdc-san", "lif-san", "pop-dan", "dan"])
 def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
@@ -74,8 +79,6 @@ def test_same_command_twice_gives_identical_evaluations(tmp_path):
     args = ["--env", "Hopper-v5", "--actor", "mdc-san", "--seeds", "0", "1"]
     a = rows(train(tmp_path, "a", *args) / "evaluations.csv")
     b = rows(train(tmp_path, "b", *args) / "evaluations.csv")
-    def strip(rs):
-        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
 
     assert strip(a) == strip(b)
 
@@ -209,8 +212,6 @@ def test_training_from_python_takes_the_clis_settings_and_checks(tmp_path):
     record = json.loads((run / "config.json").read_text())
     assert (record["seeds"], record["total_steps"], record["actor"]) == ([3], 240, "dan")
     cli = train(tmp_path, "cli", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "3")
-    def strip(rs):
-        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
 
     assert strip(rows(run / "evaluations.csv")) == strip(rows(cli / "evaluations.csv"))
     assert mdcsan.train_run(resume=run, total_steps=360) == run
