@@ -366,7 +366,7 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
     """Start a run in ``run_dir`` (default ``runs/ENV-ACTOR``) with the settings ``given``
     (:class:`~mdcsan.config.TrainConfig` fields; the others take their defaults), or continue the
     one in ``resume`` from its checkpoint, with the machine's speed choices (worker processes,
-    precision) for those left open. What ``mdcsan train`` and :func:`mdcsan.train` run. Returns the
+    precision) for those left open. What ``mdcsan train`` and :func:`train_run` run. Returns the
     exit status (0, or 128 + the signal that stopped it at a checkpoint) and the run folder.
 
     Raises:
