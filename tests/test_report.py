@@ -258,3 +258,33 @@ def test_an_ordering_verdict_reads_the_intervals():
         {"table_1": "no data", "final": "no data"}
     assert published.task_family("HalfCheetah-v5") == "HalfCheetah"
     assert published.task_family("AntNoContactForces-v5") == "Ant"  # mdcsan's variant of Ant-v5
+
+
+def test_fig6_compares_dynamic_and_lif_neurons_of_the_same_spiking_actor(tmp_path):
+    """Fig. 6: MDC-SAN (C_pop, DN) above the same actor with LIF neurons, and only that pair; the LIF
+    configuration is no MDC-SAN in Fig. 3's claims, and PopSAN's actor is a baseline of its own."""
+    def run(name, actor, returns, options=None):
+        rows = [(s, 10000 * (i + 1), str(r)) for s, seq in enumerate(returns) for i, r in enumerate(seq)]
+        return write_run(tmp_path / name, "Hopper-v5", actor, [0, 1], rows, options)
+    dn = run("dn", "mdc-san", [(100, 900), (200, 1100)])
+    lif = run("lif", "mdc-san", [(100, 300), (150, 500)], {"neuron": "lif"})
+    lif_t8 = run("lif8", "mdc-san", [(100, 2000), (100, 2000)], {"neuron": "lif", "timesteps": 8})
+    popsan = run("popsan", "lif-san", [(50, 100), (60, 110)], {"coding": "pop-det"})
+    dan = run("dan", "dan", [(100, 400), (100, 600)])
+    written = make_report([dn, lif, lif_t8, popsan, dan], tmp_path / "out")
+    lines = [line for line in written["table_md"].read_text().splitlines() if line.startswith("| Hopper-v5 |")]
+    fig6 = [line for line in lines if published.FIG6_CLAIM in line]
+    # seed averages 150, 1000 against 125, 400: holds; finals 900, 1100 against 300, 500: intervals apart
+    assert fig6 == ["| Hopper-v5 | Fig. 6, DN above LIF (C_pop) | mdc-san | mdc-san (neuron=lif) "
+                    "| holds: 1000.0 vs 400.0 "
+                    "| holds, intervals apart: 1000.0 [900.0, 1100.0] vs 400.0 [300.0, 500.0] |"]
+    fig3 = [line for line in lines if "| Fig. 3, Table 1 |" in line]
+    assert [line.split(" | ")[2:4] for line in fig3] == [["mdc-san", "dan"]]
+    baseline = [line for line in lines if "PopSAN's LIF actor" in line]
+    assert [line.split(" | ")[2:4] for line in baseline] == [["mdc-san", "lif-san (coding=pop-det)"]]
+    assert "not in the paper" in baseline[0]
+    assert set(written["fig6"]) == {"Hopper-v5"}
+    assert written["fig6"]["Hopper-v5"].name == "fig6_Hopper-v5.png"
+    assert written["fig6"]["Hopper-v5"].read_bytes().startswith(PNG_MAGIC)
+    # without the LIF configuration there is no Fig. 6 pair and no panel
+    assert make_report([dn, lif_t8, dan], tmp_path / "out2")["fig6"] == {}

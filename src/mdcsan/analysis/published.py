@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import VARIANTS
@@ -67,14 +67,56 @@ XU_2025 = PublishedTable(
 #: The tables ``mdcsan report`` sets beside ours, in this order.
 PUBLISHED: tuple[PublishedTable, ...] = (PAPER_TABLE_1, XU_2025)
 
-#: The paper's orderings as (higher, lower, where the paper shows it): MDC-SAN above Pop-DAN above
-#: DAN (Fig. 3, Table 1; so MDC-SAN above DAN, its headline, checked on its own too), and the
-#: dynamic neuron above LIF (Fig. 6: MDC-SAN against the LIF actor).
-PAPER_ORDERINGS: tuple[tuple[str, str, str], ...] = (
-    ("mdc-san", "pop-dan", "Fig. 3, Table 1"),
-    ("pop-dan", "dan", "Fig. 3, Table 1"),
-    ("mdc-san", "dan", "Fig. 3, Table 1"),
-    ("mdc-san", "lif-san", "Fig. 6, DN above LIF"),
+@dataclass(frozen=True)
+class Side:
+    """One side of an ordering claim: configurations of ``actor`` whose options have the values in
+    ``options`` (the others may be anything)."""
+
+    actor: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def matches(self, row: Mapping[str, Any]) -> bool:
+        """Whether a table row (with ``actor`` and its full ``options``) is of this side."""
+        return row["actor"] == self.actor and all(row.get("options", {}).get(k) == v for k, v in self.options.items())
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """The claim ``higher`` above ``lower``, and where the paper makes it (``claim``). With
+    ``varies`` given, only configurations that differ in those options alone are compared."""
+
+    higher: Side
+    lower: Side
+    claim: str
+    varies: tuple[str, ...] | None = None
+
+    def pairs(self, hi: Mapping[str, Any], lo: Mapping[str, Any]) -> bool:
+        """Whether rows ``hi`` and ``lo`` are a pair this claim compares."""
+        if not (self.higher.matches(hi) and self.lower.matches(lo)):
+            return False
+        if self.varies is None:
+            return True
+        a, b = hi.get("options", {}), lo.get("options", {})
+        return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in self.varies)
+
+
+#: Fig. 6's claim, whose two configurations ``mdcsan report`` also plots alone.
+FIG6_CLAIM = "Fig. 6, DN above LIF (C_pop)"
+
+#: MDC-SAN as the paper trains it: population coding (C_pop) and dynamic neurons with theta*.
+MDC_SAN = Side("mdc-san", {"coding": "pop", "neuron": "dn"})
+
+#: The paper's orderings: MDC-SAN above Pop-DAN above DAN (Fig. 3, Table 1; so MDC-SAN above DAN,
+#: its headline, checked on its own too; every reading of Pop-DAN's output units is a Pop-DAN); the
+#: dynamic neuron above LIF with the coding fixed to C_pop (Fig. 6: the same spiking actor, only its
+#: neurons differ); and MDC-SAN above PopSAN's LIF actor (``lif-san``, any coding), a baseline the
+#: paper does not show, labelled as such.
+PAPER_ORDERINGS: tuple[Ordering, ...] = (
+    Ordering(MDC_SAN, Side("pop-dan"), "Fig. 3, Table 1"),
+    Ordering(Side("pop-dan"), Side("dan"), "Fig. 3, Table 1"),
+    Ordering(MDC_SAN, Side("dan"), "Fig. 3, Table 1"),
+    Ordering(MDC_SAN, Side("mdc-san", {"coding": "pop", "neuron": "lif"}), FIG6_CLAIM, varies=("neuron",)),
+    Ordering(MDC_SAN, Side("lif-san"), "not in the paper: MDC-SAN above PopSAN's LIF actor"),
 )
 
 
@@ -131,18 +173,18 @@ def ordering_verdict(higher: Mapping[str, Any], lower: Mapping[str, Any]) -> dic
 
 def orderings(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Every :data:`PAPER_ORDERINGS` claim that ``rows`` (``make_report``'s) can test: per task,
-    each pair of a configuration of the higher actor and one of the lower that were trained with
+    each pair of configurations the claim compares (:meth:`Ordering.pairs`) that were trained with
     the same conventions (the rows' ``conventions``) and evaluated last at the same step
     (``final_step_max``), so that only the actor differs. Each with :func:`ordering_verdict`'s keys
     and ``task``, ``higher``, ``lower`` (configuration labels), ``claim`` (where the paper makes it)."""
     out = []
     for task in dict.fromkeys(r["task"] for r in rows):
         of_task = [r for r in rows if r["task"] == task]
-        for high_actor, low_actor, claim in PAPER_ORDERINGS:
-            for hi in (r for r in of_task if r["actor"] == high_actor):
-                for lo in (r for r in of_task if r["actor"] == low_actor and _comparable(r, hi)):
+        for claim in PAPER_ORDERINGS:
+            for hi in of_task:
+                for lo in (r for r in of_task if claim.pairs(hi, r) and _comparable(r, hi)):
                     out.append({"task": task, "higher": hi["configuration"], "lower": lo["configuration"],
-                                "claim": claim, **ordering_verdict(hi, lo)})
+                                "claim": claim.claim, **ordering_verdict(hi, lo)})
     return out
 
 

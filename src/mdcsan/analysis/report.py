@@ -73,8 +73,9 @@ TABLE_COLUMNS = (
 class Run:
     """One run folder: its task, configuration label, evaluations (one dict per row, keys
     ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)), the steps of
-    its random phase and the training conventions that differ from the defaults (as in the label,
-    e.g. ``"obs_norm=clip"``; empty for none)."""
+    its random phase, the training conventions that differ from the defaults (as in the label,
+    e.g. ``"obs_norm=clip"``; empty for none) and every actor option, defaults filled in, as JSON
+    stores them."""
 
     path: Path
     task: str
@@ -83,6 +84,7 @@ class Run:
     evaluations: list[dict[str, Any]]
     start_steps: int
     conventions: str = ""
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -130,14 +132,17 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
         raise UserError(f"'start_steps' in {config_path} must be a whole number")
     label = configuration_label(config["actor"], {**options, **conventions})
     return Run(run_dir, config["env"], config["actor"], label, evaluations, start_steps,
-               ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)))
+               ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)),
+               {**_actor_defaults(config["actor"]), **_plain(options)})
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
                 until: int | None = None) -> dict[str, Any]:
-    """Write learning curves (one PNG per task), ``table.md`` (Table 1, then the published numbers
-    beside ours and the paper's orderings checked, where the runs' actors and tasks have them) and
-    ``table.csv`` (Table 1) into ``out``.
+    """Write learning curves (one PNG per task, ``curves_TASK.png``), ``table.md`` (Table 1, then the
+    published numbers beside ours and the paper's orderings checked, where the runs' actors and
+    tasks have them), ``table.csv`` (Table 1) and, for each task with both of Fig. 6's
+    configurations (MDC-SAN with dynamic and with LIF neurons, C_pop), their curves alone
+    (``fig6_TASK.png``) into ``out``.
 
     Args:
         run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
@@ -146,7 +151,8 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
         until: when given, only the evaluations (and firing rates) at steps up to it count.
 
     Returns:
-        ``{"figures": {task: path}, "table_md": path, "table_csv": path, "rows": [table row dicts],
+        ``{"figures": {task: path}, "fig6": {task: path}, "table_md": path, "table_csv": path,
+        "rows": [table row dicts],
         "energy": [paths]}``; the energy table and figure (``mdcsan energy``) of every spiking run
         whose evaluations recorded firing rates.
     """
@@ -168,15 +174,22 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
 
     rows = [_table_row(task, label, runs) for (task, label), runs in groups.items()]
     colours = _colours(sorted({label for _, label in groups}, key=_configuration_order))
-    figures = {}
+    figures, neuron_figures = {}, {}
     for task in sorted({task for task, _ in groups}):
         task_groups = {label: runs for (t, label), runs in groups.items() if t == task}
         figures[task] = _plot_task(task, task_groups, colours, smooth, out / f"curves_{_file_safe(task)}.png")
+        fig6 = {label for c in published.orderings([r for r in rows if r["task"] == task])
+                if c["claim"] == published.FIG6_CLAIM for label in (c["higher"], c["lower"])}
+        if fig6:
+            neuron_figures[task] = _plot_task(f"{task}: {published.FIG6_CLAIM}",
+                                              {label: task_groups[label] for label in task_groups if label in fig6},
+                                              colours, smooth, out / f"fig6_{_file_safe(task)}.png")
     table_csv = out / "table.csv"
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
     table_md.write_text(_markdown(rows))
-    written: dict[str, Any] = {"figures": figures, "table_md": table_md, "table_csv": table_csv, "rows": rows}
+    written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "table_md": table_md,
+                               "table_csv": table_csv, "rows": rows}
     written["energy"] = []
     for d in run_dirs:
         if _has_firing_rates(Path(d)):
@@ -308,6 +321,7 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
         "n_seeds": len(final),
         "final_step_min": min(final_steps, default=None), "final_step_max": max(final_steps, default=None),
         "runs": ";".join(str(r.path) for r in runs), "conventions": runs[0].conventions,
+        "options": dict(runs[0].options),
     }
 
 
