@@ -6,7 +6,7 @@
 # each step has its own timeout, a failing one is recorded and the next runs, and a bench that no
 # longer fits the budget is recorded as skipped. The image's torch is used as it is.
 #
-# Usage: bash benchmarks/gpu_check.sh OUT_DIR      (on the GPU machine: OUT_DIR=$OUT)
+# Usage: bash benchmarks/gpu_check.sh OUT_DIR      (on the GPU machine)
 #        GPU_CHECK_DEVICE=cpu bash benchmarks/gpu_check.sh /tmp/gpu-check   (dry run here: tiny steps)
 #
 # Writes six files into OUT_DIR (few enough for what a device run brings back):
@@ -125,7 +125,7 @@ if "$py" -c "import gymnasium, mujoco" 2>/dev/null; then
 else
   wheels=${GPU_CHECK_WHEELS:-$repo/.gpu-wheels}
   ls "$wheels"/*.whl >/dev/null 2>&1 || setup_failed "gymnasium/mujoco missing and no wheels in .gpu-wheels: run \
-bash benchmarks/gpu_wheels.sh where pip reaches PyPI, then carry .gpu-wheels"
+bash benchmarks/gpu_wheels.sh where pip reaches PyPI, then copy .gpu-wheels beside the checkout"
   tag=$("$py" -c 'import sys; print(f"cp{sys.version_info[0]}{sys.version_info[1]}")')
   want=$(cat "$wheels/PYTHON_TAG" 2>/dev/null || echo unknown)
   [ "$tag" = "$want" ] || setup_failed "the wheels in .gpu-wheels are for $want but $py is $tag: fetch them for \
@@ -171,7 +171,7 @@ cat "$out/env.txt"
 t=$(( $(left) - 60 < pytest_cap ? $(left) - 60 : pytest_cap ))
 cmd=("$py" -m pytest -m cuda tests/test_cuda.py -v -rs -p no:cacheprovider --durations=0)
 if ! "$py" -c "import pytest" 2>/dev/null; then
-  record pytest failed 1 0 "" "pytest is not installed: carry its wheel in .gpu-wheels" "${cmd[@]}"
+  record pytest failed 1 0 "" "pytest is not installed: put its wheel in .gpu-wheels" "${cmd[@]}"
 elif [ "$t" -lt 30 ]; then
   record pytest skipped 0 0 "" "no time left" "${cmd[@]}"
 else

@@ -8,7 +8,7 @@
 # Usage: bash benchmarks/gpu_wheels.sh            (into .gpu-wheels/, ignored by git)
 #        GPU_WHEELS_PYTHON=3.11 bash benchmarks/gpu_wheels.sh   (for an image with another Python)
 #        GPU_WHEELS_DIR=DIR ...   (elsewhere; gpu_check.sh then needs GPU_CHECK_WHEELS=DIR)
-# Then carry .gpu-wheels beside the checkout (e.g. the device tool's `carry: [".gpu-wheels"]`).
+# Then copy .gpu-wheels, with the checkout, to the GPU machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 py=${GPU_WHEELS_PYTHON:-3.12}  # the GPU image's Python (python3 there is 3.12)

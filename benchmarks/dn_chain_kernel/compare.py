@@ -7,8 +7,8 @@ input gradient to 1e-5, for a constant input and one per step, in eager mode and
 `torch.func.grad_and_value` graph. Then times the kernel alone (five seeds, batch 100, 256 neurons,
 T = 5, one thread) beside a copy of a tensor of the spikes' size, and whole compiled mdc-san TD3
 updates (bf16-mixed, one thread; five seeds, one seed) with and without the kernel, each in a
-process of its own, interleaved. An experiment of the speed issue (benchmarks/README.md, 'A first
-such kernel'); the library does not use the kernel.
+process of its own, interleaved. An experiment of the speed issue (benchmarks/results/history/2026-12-16.md,
+'A first neuron-chain kernel'); the library does not use the kernel.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 /* The fixed-theta 2nd-order dynamic neuron (DN) over T steps from zero state, forward and
- * backward: an experiment of the speed issue (benchmarks/README.md, 'A first such kernel'), built
+ * backward: an experiment of the speed issue (benchmarks/results/history/2026-12-16.md, 'A first neuron-chain kernel'), built
  * and called by chain_op.py. Algorithm 1 lines 7-14 per step:
  *   C_t = d C_{t-1} + x_t
  *   V_r = V_{t-1} (1 - O_{t-1}) + O_{t-1} theta_r,   U_r = U_{t-1} + O_{t-1} theta_s

@@ -122,8 +122,8 @@ def compile_static(fn: Callable[..., Any], device_type: str) -> Callable[..., An
     option, which writes the code that calls a graph's kernels and matrix products in C++ rather
     than Python. The kernels are the same, so the results are the same to the bit (tested); each
     call of a graph costs less (1-4% of an update on the quiet 2-core machine, up to 16% on a
-    loaded one: benchmarks/README.md). Fallback (and on other devices, where the option is
-    untested here): ``torch.compile(fn, dynamic=False)``."""
+    loaded one: benchmarks/README.md, `ab_commits.sh`, and its history). Fallback (and on other
+    devices, where the option is untested here): ``torch.compile(fn, dynamic=False)``."""
     if device_type == "cpu" and not public_only and cpp_wrapper_available():
         return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
     return torch.compile(fn, dynamic=False)
