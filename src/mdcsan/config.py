@@ -68,7 +68,7 @@ def flag(help: str, **argparse_options: Any) -> dict[str, Any]:
 @dataclass
 class TrainConfig:
     """Every setting of a training run; the fields are the flags of ``mdcsan train``. ``protocol``
-    names the preset the settings came from: :func:`with_protocol` fills its values in."""
+    names the preset the settings came from: `with_protocol` fills its values in."""
 
     env: str = field(default="Hopper-v5", metadata=flag(
         "Gymnasium task id; mdcsan adds AntNoContactForces-v5, Ant-v5 observing no contact forces, as the paper's Ant",

@@ -442,7 +442,7 @@ def export_nir(run_dir: str | Path, out: str | Path, seed: int | None = None, dt
 
     The file is one HDF5 file that ``nir.read`` reads; its metadata holds the host-side steps
     and the normalisation statistics (module docstring), so it is usable on its own
-    (:func:`read_nir`). An existing ``out`` is replaced.
+    (`read_nir`). An existing ``out`` is replaced.
 
     Raises:
         UserError: no run folder or policy file, no policy for ``seed``, an actor NIR cannot
@@ -472,7 +472,7 @@ def read_nir(path: str | Path) -> tuple[nir.NIRGraph, NIRHost]:
     """The graph of an exported file and its host-side steps.
 
     Raises:
-        UserError: the file is missing, not a NIR file, or not written by :func:`export_nir`.
+        UserError: the file is missing, not a NIR file, or not written by `export_nir`.
     """
     nir = _import_nir()
     path = Path(path)

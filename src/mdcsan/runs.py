@@ -360,7 +360,11 @@ def policy_seeds(run_dir: Path) -> list[int]:
 
 def load_policy(path: str | os.PathLike, seed: int | None = None) -> Policy:
     """Load a policy from a run folder (``seed``: which seed's policy; default the lowest) or from a
-    policy file. Raises :class:`~mdcsan.errors.UserError` when there is none."""
+    policy file.
+
+    Raises:
+        UserError: ``path`` does not exist, or holds no policy (for ``seed``).
+    """
     path = Path(path)
     if path.is_file():
         return _load_policy_file(path)

@@ -403,18 +403,19 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
               resume: str | Path | None = None, force: bool = False, **settings: Any) -> Path:
     """Train a run from Python, as ``mdcsan train`` does from the shell, and return its run folder.
 
-    The settings are :class:`~mdcsan.config.TrainConfig`'s fields, the flags' names with ``_``
+    The settings are `TrainConfig`'s fields, the flags' names with ``_``
     (``total_steps=20_000`` for ``--total-steps 20000``), given as ``config``, as keywords, or both
     (keywords win); those left out take ``mdcsan train``'s defaults, and the same checks apply.
     ``resume`` continues the run in that folder from its checkpoint (keywords may then change only
     what a resume may: ``total_steps``, ``device``, ...). The run folder is ``run_dir``, default
     ``runs/ENV-ACTOR``; an existing run there is refused unless ``force``.
 
-    Example::
-
+    Example:
+        ```python
         run = mdcsan.train_run(env="Hopper-v5", actor="mdc-san", seeds=[0, 1], total_steps=2000,
                                start_steps=1000, eval_every=1000, eval_episodes=2, run_dir="runs/hopper")
         policy = mdcsan.load_policy(run, seed=0)
+        ```
 
     Raises:
         UserError: an unknown or bad setting, a folder that holds a run (without ``force``), a
