@@ -61,6 +61,7 @@ import torch
 from torch.autograd.profiler_util import FunctionEvent
 from torch.profiler import ProfilerActivity, profile, record_function
 
+from mdcsan.bench import bench_config
 from mdcsan.config import TrainConfig, add_flags, given_settings
 from mdcsan.errors import UserError
 from mdcsan.train import Trainer, prepare_run
@@ -204,9 +205,7 @@ def build_trainer(settings: dict[str, Any], warmup: int, run_dir: Path) -> Train
     """The Trainer :func:`mdcsan.bench.benchmark` builds for these settings (``settings``: the
     TrainConfig fields of :data:`SETTINGS`): no evaluation or log rows in the way, ``warmup``
     uniform random steps before the policy acts and updates begin."""
-    cfg = TrainConfig(**settings, total_steps=10 ** 9, eval_every=10 ** 9, eval_episodes=2, start_steps=warmup,
-                      device="cpu", progress=False)
-    return prepare_run(cfg, run_dir)
+    return prepare_run(bench_config(warmup, **settings, device="cpu"), run_dir)
 
 
 def training_step(trainer: Trainer, times: dict[str, float] | None = None) -> None:

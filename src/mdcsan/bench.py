@@ -36,6 +36,14 @@ BENCHED = ("env", "actor", "coding", "neuron", "seeds", "batch_size", "buffer_si
 BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
 
+def bench_config(warmup: int, **settings: Any) -> TrainConfig:
+    """The training settings of a benchmark: ``settings`` (:class:`~mdcsan.config.TrainConfig`
+    fields) in a run that never evaluates or stops by itself, shows no progress bar, and takes
+    ``warmup`` uniform random steps before the policy acts and updates begin."""
+    return TrainConfig(**{"eval_episodes": 2, **settings}, total_steps=10 ** 9, eval_every=10 ** 9,
+                       start_steps=warmup, progress=False)
+
+
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[int] = DEFAULT_SEEDS,
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
@@ -51,11 +59,9 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
         raise UserError(f"need at least one seed, --steps >= 1 and --warmup >= the batch size ({batch_size})")
     if threads:
         torch.set_num_threads(threads)
-    cfg = TrainConfig(env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
-                      total_steps=10 ** 9, eval_every=10 ** 9,
-                      eval_episodes=eval_episodes, start_steps=warmup, batch_size=batch_size,
-                      buffer_size=buffer_size, device=device, progress=False, fused=fused,
-                      precision=precision)
+    cfg = bench_config(warmup, env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
+                       eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size, device=device,
+                       fused=fused, precision=precision)
     with tempfile.TemporaryDirectory(prefix="mdcsan-bench-") as tmp:
         trainer = prepare_run(cfg, Path(tmp))
         try:
