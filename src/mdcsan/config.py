@@ -256,7 +256,7 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
         flags = options.pop("flags", (flag_name(name),))
         text = (helps or {}).get(name, meta["help"])
         if shown.get(name) is not None and options.get("action") not in ("store_true", "store_false"):
-            text += f" (default {shown[name]})"
+            text += f" (default {_as_typed(shown[name])})"
         # choices are checked by TrainConfig.validate, whose error says what to do in one line
         choices = options.pop("choices", None)
         if choices is not None:
@@ -264,6 +264,16 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
         if "action" not in options:
             options["type"] = scalar_type(name)
         parser.add_argument(*flags, dest=name, help=text, default=argparse.SUPPRESS, **options)
+
+
+def _as_typed(value: Any) -> str:
+    """A default as a user types or reads it on the command line: ``0 1 2`` for a list, ``on`` or
+    ``off`` for a switch."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, list | tuple):
+        return " ".join(str(v) for v in value)
+    return str(value)
 
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
