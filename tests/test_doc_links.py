@@ -18,9 +18,14 @@ CODE = re.compile(r"`[^`\n]*`")
 
 
 def markdown_files() -> list[Path]:
-    """Tracked and untracked (not ignored) Markdown files outside docs/."""
-    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "*.md"], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout.split()
+    """Tracked and untracked (not ignored) Markdown files outside docs/; outside a git checkout,
+    those of the project's own folders."""
+    try:
+        out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "*.md"], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        out = [str(p.relative_to(ROOT)) for top in ("benchmarks", "results", "examples", "src")
+               for p in (ROOT / top).rglob("*.md")] + [p.name for p in ROOT.glob("*.md")]
     return sorted(ROOT / f for f in out if not f.startswith("docs/") and (ROOT / f).is_file())
 
 
