@@ -66,7 +66,6 @@ import json
 import logging
 import math
 import os
-import platform
 import re
 import statistics
 import sys
@@ -81,6 +80,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from mdcsan.bench import bench_config
+from mdcsan.machine import cpu_model
 from mdcsan.train import Trainer, prepare_run
 
 #: Matrix-product operations recorded (the overload packets' names; ``matmul`` and ``linear`` are
@@ -499,15 +499,6 @@ def measure_case(case: Case, count: float, index: int, methods: Sequence[str], m
 # ----- the report ----------------------------------------------------------------------------
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
 
 def case_us(r: Result, method: str) -> float:
     """µs per call of the case by ``method``; where the method cannot do it (the loop for a 2-d
@@ -685,7 +676,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"case {i}: {case.label()} x{count:g}", file=sys.stderr)
         results.append(measure_case(case, count, i, methods, args.min_time, args.repeats, args.verbose))
     report: dict[str, Any] = {
-        "config": info, "torch": torch.__version__, "cpu": cpu_name(), "threads": torch.get_num_threads(),
+        "config": info, "torch": torch.__version__, "cpu": cpu_model(), "threads": torch.get_num_threads(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "mkl": torch.backends.mkl.is_available(),
         "mkldnn": torch.backends.mkldnn.is_available(), "methods": {m: METHODS[m] for m in methods},
         "min_time": args.min_time, "repeats": args.repeats,

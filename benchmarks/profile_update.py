@@ -49,7 +49,6 @@ import argparse
 import collections
 import json
 import os
-import platform
 import re
 import sys
 import tempfile
@@ -64,6 +63,7 @@ from torch.profiler import ProfilerActivity, profile, record_function
 from mdcsan.bench import bench_config
 from mdcsan.config import TrainConfig, add_flags, given_settings
 from mdcsan.errors import UserError
+from mdcsan.machine import cpu_model
 from mdcsan.train import Trainer, prepare_run
 
 #: Label prefix of the profiler ranges this script opens.
@@ -470,20 +470,11 @@ def _measure(trainer: Trainer, args: argparse.Namespace) -> dict[str, Any]:
                    "fused": cfg.use_fused(), "threads": torch.get_num_threads(), "batch_size": cfg.batch_size,
                    "buffer_size": cfg.buffer_size, "warmup": args.warmup, "warmup_updates": args.warmup_updates,
                    "updates": args.updates},
-        "torch": torch.__version__, "cpu": cpu_name(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "torch": torch.__version__, "cpu": cpu_model(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "warmup_s": round(warm_s, 1), "unprofiled_ms_per_step": {k: round(v, 4) for k, v in plain.items()},
         "summary": summary,
     }
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main(argv: list[str] | None = None) -> int:

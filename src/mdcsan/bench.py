@@ -40,8 +40,8 @@ def bench_config(warmup: int, **settings: Any) -> TrainConfig:
     """The training settings of a benchmark: ``settings`` (:class:`~mdcsan.config.TrainConfig`
     fields) in a run that never evaluates or stops by itself, shows no progress bar, and takes
     ``warmup`` uniform random steps before the policy acts and updates begin."""
-    return TrainConfig(**{"eval_episodes": 2, **settings}, total_steps=10 ** 9, eval_every=10 ** 9,
-                       start_steps=warmup, progress=False)
+    return TrainConfig(**{"eval_episodes": BENCH_DEFAULTS["eval_episodes"], **settings}, total_steps=10 ** 9,
+                       eval_every=10 ** 9, start_steps=warmup, progress=False)
 
 
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[int] = DEFAULT_SEEDS,

@@ -31,18 +31,28 @@ def cpu_cores() -> int:
     return max(1, cores)
 
 
-def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> set[str]:
-    """The feature flags of the first processor in ``cpuinfo`` (``flags`` on x86, ``Features``
-    on Arm); empty where there is no such file."""
+def _cpuinfo_field(names: tuple[str, ...], cpuinfo: Path) -> str | None:
+    """The value of the first of ``names`` in ``cpuinfo``, None where there is no such line or file."""
     try:
         text = cpuinfo.read_text()
     except OSError:
-        return set()
+        return None
     for line in text.splitlines():
         key, _, value = line.partition(":")
-        if key.strip() in ("flags", "Features"):
-            return set(value.split())
-    return set()
+        if key.strip() in names:
+            return value.strip()
+    return None
+
+
+def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> set[str]:
+    """The feature flags of the first processor in ``cpuinfo`` (``flags`` on x86, ``Features``
+    on Arm); empty where there is no such file."""
+    return set((_cpuinfo_field(("flags", "Features"), cpuinfo) or "").split())
+
+
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The processor's name (``model name`` in ``cpuinfo``), else what Python's platform says."""
+    return _cpuinfo_field(("model name",), cpuinfo) or platform.processor() or platform.machine()
 
 
 def bf16_matrix_unit(flags: set[str] | None = None, arch: str | None = None) -> str | None:
