@@ -226,7 +226,7 @@ def record_products(actor: str, env: str, seeds: list[int], warmup: int, warmup_
         trainer = build_trainer(actor, env, seeds, warmup, Path(tmp))
         try:
             for _ in range(warmup):  # uniform random steps fill the replay
-                a, _ = trainer.collect.act(trainer.policy, trainer.step)
+                a, _ = trainer.collect.act(trainer.acting, trainer.step)
                 trainer.collect.step(a, trainer.step + 1)
                 trainer.step += 1
             cfg, td3 = trainer.cfg, trainer.td3

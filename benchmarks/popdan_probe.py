@@ -106,7 +106,7 @@ def probe(env: str, config: str, seeds: list[int], steps: int, start_steps: int,
         params = dict(actor.named_parameters())
         actor_updates = 0
         for step in range(1, steps + 1):
-            a, _ = trainer.collect.act(trainer.policy, step - 1)
+            a, _ = trainer.collect.act(trainer.acting, step - 1)
             trainer.collect.step(a, step)
             for _ in range(cfg.updates_at(step)):
                 batch = trainer.replay.sample(cfg.batch_size)

@@ -80,7 +80,7 @@ def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], obje
 
     def one_step(times: dict[str, float] | None) -> None:
         t0 = time.perf_counter()
-        a, _ = trainer.collect.act(trainer.policy, trainer.step)
+        a, _ = trainer.collect.act(trainer.acting, trainer.step)
         _sync(dev)
         t1 = time.perf_counter()
         trainer.collect.step(a, trainer.step + 1)

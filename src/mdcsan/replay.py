@@ -44,6 +44,17 @@ class Batch(NamedTuple):
     term: Tensor
 
 
+#: Running observation statistics per seed: ``count [E, 1]``, ``mean [E, obs_dim]`` and ``m2 [E, obs_dim]``
+#: (the sum of squared deviations from the mean), float64.
+Stats = tuple[Tensor, Tensor, Tensor]
+
+
+def welford_var(count: Tensor, m2: Tensor) -> Tensor:
+    """The population variance ``m2 / count`` ``[E, obs_dim]`` of running statistics (:data:`Stats`);
+    1 for a seed with no data yet."""
+    return torch.where(count > 0, m2 / count.clamp(min=1), torch.ones_like(m2))
+
+
 class RunningNorm:
     """Per-seed running mean and variance of observations (parallel Welford update, float64).
 
@@ -65,7 +76,12 @@ class RunningNorm:
     @property
     def var(self) -> Tensor:
         """``[E, obs_dim]``; 1 before any data."""
-        return torch.where(self.count > 0, self.m2 / self.count.clamp(min=1), torch.ones_like(self.m2))
+        return welford_var(self.count, self.m2)
+
+    def stats(self) -> Stats:
+        """The statistics as they stand: ``count [E, 1]``, ``mean`` and ``m2 [E, obs_dim]``
+        (float64), for :meth:`normalize_counting_clipped` in a function of tensors."""
+        return self.count, self.mean, self.m2
 
     def update(self, obs: Tensor, mask: Tensor | None = None) -> None:
         """Add one observation per seed, ``[E, obs_dim]``; only for seeds where ``mask [E]`` is
@@ -92,34 +108,38 @@ class RunningNorm:
         self.count = count
         self._cache = None
 
-    def _scale(self) -> tuple[Tensor, Tensor]:
+    def _scale(self, stats: Stats | None = None) -> tuple[Tensor, Tensor]:
+        if stats is not None:
+            count, mean, m2 = stats
+            return mean.to(torch.float32), torch.rsqrt(welford_var(count, m2) + self.eps).to(torch.float32)
         if self._cache is None:
-            mean = self.mean.to(torch.float32)
-            inv_std = torch.rsqrt(self.var + self.eps).to(torch.float32)
-            self._cache = (mean, inv_std)
+            self._cache = self._scale(self.stats())
         return self._cache
 
-    def standardize(self, obs: Tensor) -> Tensor:
-        """``(obs - mean) / sqrt(var + eps)`` in float32, unclipped, whatever the mode; ``obs [E, ..., obs_dim]``."""
-        mean, inv_std = self._scale()
+    def standardize(self, obs: Tensor, stats: Stats | None = None) -> Tensor:
+        """``(obs - mean) / sqrt(var + eps)`` in float32, unclipped, whatever the mode; ``obs [E, ..., obs_dim]``.
+        ``stats``: :meth:`stats`, given as arguments (so that a compiled function reads them as
+        inputs); the statistics held otherwise."""
+        mean, inv_std = self._scale(stats)
         shape = (mean.shape[0],) + (1,) * (obs.ndim - 2) + (mean.shape[1],)
         return (obs - mean.view(shape)) * inv_std.view(shape)
 
-    def normalize(self, obs: Tensor) -> Tensor:
-        """What the networks see of ``obs [E, ..., obs_dim]``, by the mode."""
+    def normalize(self, obs: Tensor, stats: Stats | None = None) -> Tensor:
+        """What the networks see of ``obs [E, ..., obs_dim]``, by the mode; ``stats`` as for
+        :meth:`standardize`."""
         if self.mode == "none":
             return obs.to(torch.float32)
-        return self._seen(obs, self.standardize(obs))
+        return self._seen(obs, self.standardize(obs, stats))
 
     def clipped_fraction(self, obs: Tensor) -> Tensor:
         """Per seed, the fraction of components of ``obs [E, ..., obs_dim]`` at least ``clip``
         running standard deviations from the mean (what mode ``clip`` clips), ``[E]``."""
         return self.normalize_counting_clipped(obs)[1]
 
-    def normalize_counting_clipped(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+    def normalize_counting_clipped(self, obs: Tensor, stats: Stats | None = None) -> tuple[Tensor, Tensor]:
         """:meth:`normalize` and :meth:`clipped_fraction` of ``obs`` at the cost of one
-        standardisation (acting needs both at every step)."""
-        z = self.standardize(obs)
+        standardisation (acting needs both at every step); ``stats`` as for :meth:`standardize`."""
+        z = self.standardize(obs, stats)
         return self._seen(obs, z), (z.abs() >= self.clip).to(torch.float32).flatten(1).mean(dim=1)
 
     def _seen(self, obs: Tensor, z: Tensor) -> Tensor:

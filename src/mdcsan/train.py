@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from .actors import make_actor, select_member
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
-from .collect import Collector, NonFiniteError
+from .collect import ActingStep, Collector, NonFiniteError
 from .config import (
     FIELDS,
     RESUMABLE_CHANGES,
@@ -115,6 +115,7 @@ class Trainer:
         if cfg.use_fused():
             self.td3.compile()
             self.policy = compile_static(self.actor.forward_with_stats, self.device.type)
+        self.acting = ActingStep(self.actor.forward_with_stats, self.norm, cfg.use_fused(), self.device.type)
         self.step = 0
         self.elapsed = 0.0
         self.last_eval: float | None = None
@@ -240,7 +241,7 @@ class Trainer:
                   dynamic_ncols=True, mininterval=1.0, file=sys.stderr) as bar:
             while self.step < cfg.total_steps:
                 tick = time.perf_counter()
-                a, diag = self.collect.act(self.policy, self.step)
+                a, diag = self.collect.act(self.acting, self.step)
                 self.collect.step(a, self.step + 1)
                 self.step += 1
                 self.logs.accumulate(diag)
