@@ -153,7 +153,7 @@ class TD3:
         self._polyak_targets: list[Tensor] = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         self._polyak_sources = [*self._actor_params, *self._critic_params]
         self.updates = 0
-        self._critic_grads = autograd_gradients(self.critic_loss)
+        self._critic_grads = autograd_gradients(self.batch_critic_loss)
         self._actor_grads = autograd_gradients(self.actor_loss)
         self._device_type = next(critic.parameters()).device.type
         if config.precision not in PRECISIONS:
@@ -170,7 +170,7 @@ class TD3:
         (tested); the first update compiles (seconds with a warm cache, minutes cold)."""
         raise_recompile_limit(64)
         self._critic_grads = torch.no_grad()(
-            compile_static(func_gradients(self.critic, self.critic_loss), self._device_type))
+            compile_static(func_gradients(self.critic, self.batch_critic_loss), self._device_type))
         self._actor_grads = torch.no_grad()(
             compile_static(func_gradients(self.actor, self.actor_loss), self._device_type))
         return self
@@ -192,6 +192,20 @@ class TD3:
         loss = ((q1 - target) ** 2).mean(dim=1) + ((q2 - target) ** 2).mean(dim=1)
         return loss, q1.detach()
 
+    def batch_critic_loss(self, obs: Tensor, next_obs: Tensor, count: Tensor, mean: Tensor, m2: Tensor, act: Tensor,
+                          rew: Tensor, term: Tensor, eps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`critic_loss` of a replay batch as sampled: raw observations ``[E, B, obs_dim]``,
+        normalised with the statistics given (:meth:`~mdcsan.replay.RunningNorm.stats`), and
+        standard normal noise ``eps [E, B, act_dim]``, scaled and clipped here into the target
+        smoothing noise (TD3: ``clip(N(0, sigma), -c, c)``). Returns the per-seed losses ``[E]``,
+        Q1 ``[E, B]`` and the normalised observations, which the actor's loss reads. One function
+        of tensors, so that the compiled update does the normalisation in its graph."""
+        cfg, stats = self.cfg, (count, mean, m2)
+        obs, next_obs = self.norm.normalize(obs, stats), self.norm.normalize(next_obs, stats)
+        noise = (eps * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+        loss, q1 = self.critic_loss(obs, next_obs, act, rew, term, noise)
+        return loss, q1, obs
+
     def actor_loss(self, obs: Tensor) -> Tensor:
         """Per-seed actor losses ``-mean Q1(s, pi(s))``, ``[E]``, on normalised observations ``[E, B, obs_dim]``."""
         with self.autocast():
@@ -205,11 +219,9 @@ class TD3:
         ``actor_loss``.
         """
         cfg = self.cfg
-        obs, next_obs = self.norm.normalize(batch.obs), self.norm.normalize(batch.next_obs)
-        act = batch.act
-        noise = (torch.randn_like(act) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
-        grads, (critic_loss, q1) = self._critic_grads(self._critic_params, obs, next_obs, act, batch.rew,
-                                                      batch.term, noise)
+        grads, (critic_loss, q1, obs) = self._critic_grads(
+            self._critic_params, batch.obs, batch.next_obs, *self.norm.stats(), batch.act, batch.rew, batch.term,
+            torch.randn_like(batch.act))
         _set_grads(self._critic_params, grads)
         self._critic_step()
         metrics = {"critic_loss": critic_loss.detach(), "q_mean": q1.mean(dim=1)}
