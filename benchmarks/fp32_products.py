@@ -36,6 +36,13 @@ and GFLOP/s (2 * batch * M * N * K flops per call):
 
 f and g are not in the default ``--methods``. ``--list`` prints the cases and stops.
 
+``--busy-cores K`` keeps K other cores busy while it times: K processes of one thread each run the
+products kept when compiled, eagerly, over and over, as the other workers of a training run do on
+their cores (K = 1 for a ten-seed run's two workers on 2 cores): the cores share the chip's caches,
+memory and clock. The report ends with the bound the products put on a worker: its seeds over the
+time its products take a step (method a, those kept when compiled), in seed-steps per second,
+what the worker would reach if nothing but its products took time.
+
 A compiled function's call costs Dynamo's guards and AOTAutograd's wrapper on top of its kernel
 (tens of µs; more on a loaded machine), which the products inside the compiled update do not pay:
 each compiled method is also timed through its generated graph's ``call`` (loaded from the code
@@ -65,6 +72,7 @@ import io
 import json
 import logging
 import math
+import multiprocessing
 import os
 import re
 import statistics
@@ -607,6 +615,44 @@ def format_report(report: dict[str, Any], results: list[Result], methods: Sequen
     return "\n".join(lines)
 
 
+def keep_busy(cases: list[Case], stop: Any) -> None:
+    """Run ``cases``' products eagerly (method a), one thread, until ``stop`` (an Event) is set."""
+    torch.set_num_threads(1)
+    generator = torch.Generator().manual_seed(1)
+    calls = [(op_call(c), make_inputs(c, generator)) for c in cases]
+    while not stop.is_set():
+        for fn, inputs in calls:
+            fn(*inputs)
+
+
+@contextlib.contextmanager
+def busy_cores(count: int, cases: list[Case]) -> Any:
+    """``count`` processes running :func:`keep_busy` on ``cases`` for the duration of the block."""
+    ctx = multiprocessing.get_context("spawn")
+    stop = ctx.Event()
+    procs = [ctx.Process(target=keep_busy, args=(cases, stop), daemon=True) for _ in range(count)]
+    for proc in procs:
+        proc.start()
+    try:
+        time.sleep(2.0 if count else 0.0)  # their start-up (imports, inputs) out of the timed window
+        yield
+    finally:
+        stop.set()
+        for proc in procs:
+            proc.join(timeout=30)
+
+
+def bound_line(report: dict[str, Any]) -> str:
+    """The products' bound on a worker of the report's seeds (see the module's docstring)."""
+    seeds = len(report["config"]["seeds"])
+    ms = report["totals_extern_ms_per_step"].get("a")
+    if not ms:
+        return "bound: needs method a"
+    busy = report["busy_cores"]
+    return (f"bound: the products kept when compiled take {ms:.2f} ms a step (a), {busy} other core(s) busy: "
+            f"a worker of {seeds} seed(s) reaches at most {seeds / ms * 1e3:.0f} seed-steps/s")
+
+
 # ----- the command ---------------------------------------------------------------------------
 
 
@@ -637,6 +683,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup-updates", type=int, default=2, help="updates before the recorded ones (default 2)")
     p.add_argument("--record-updates", type=int, default=2,
                    help="updates recorded (default 2; even: the actor updates every other step)")
+    p.add_argument("--busy-cores", type=int, default=0, metavar="K",
+                   help="keep K other cores busy with the same products meanwhile, as a run's other workers do "
+                   "(default 0; 1 for a ten-seed run's two workers on 2 cores)")
     p.add_argument("--list", action="store_true", help="print the cases with their counts and stop")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON to OUT")
     p.add_argument("-v", "--verbose", action="store_true", help="say what is being done, on stderr")
@@ -670,16 +719,19 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             raise SystemExit(f"--cases {bad}: there are {len(chosen)} cases (0-{len(chosen) - 1})")
         chosen = [chosen[i] for i in args.cases]
+    if args.busy_cores < 0:
+        raise SystemExit("--busy-cores must be 0 or more")
     results = []
-    for i, (case, count) in chosen:
-        if args.verbose:
-            print(f"case {i}: {case.label()} x{count:g}", file=sys.stderr)
-        results.append(measure_case(case, count, i, methods, args.min_time, args.repeats, args.verbose))
+    with busy_cores(args.busy_cores, [c for c in counts if c.extern_when_compiled()]):
+        for i, (case, count) in chosen:
+            if args.verbose:
+                print(f"case {i}: {case.label()} x{count:g}", file=sys.stderr)
+            results.append(measure_case(case, count, i, methods, args.min_time, args.repeats, args.verbose))
     report: dict[str, Any] = {
         "config": info, "torch": torch.__version__, "cpu": cpu_model(), "threads": torch.get_num_threads(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "mkl": torch.backends.mkl.is_available(),
         "mkldnn": torch.backends.mkldnn.is_available(), "methods": {m: METHODS[m] for m in methods},
-        "min_time": args.min_time, "repeats": args.repeats,
+        "min_time": args.min_time, "repeats": args.repeats, "busy_cores": args.busy_cores,
         "all_cases": [{"index": i, "count_per_step": n, **c.to_json()} for i, (c, n) in enumerate(counts.items())],
         "results": [r.to_json() for r in results],
         "totals_ms_per_step": {}, "totals_extern_ms_per_step": {}, "profile_ms_per_step": PROFILE_MS.get(args.actor),
@@ -688,7 +740,9 @@ def main(argv: list[str] | None = None) -> int:
     report["totals_extern_ms_per_step"] = {k: round(v, 4) for k, v in totals(results, methods, True).items()}
     if args.cases:
         report["note"] = "only the cases " + " ".join(map(str, args.cases)) + " were timed: the totals are theirs"
+    report["bound"] = bound_line(report)
     print(format_report(report, results, methods))
+    print(report["bound"])
     if args.cases:
         print(f"(totals over the timed cases {' '.join(map(str, args.cases))} only)")
     if args.json:

@@ -25,14 +25,21 @@ SB3 = "stable-baselines3 TD3"
 
 @dataclass(frozen=True)
 class Target:
-    """One of the speed issue's targets: a configuration of ours and the least it must reach, as a
-    multiple of Stable-Baselines3's steps/s (``gflop`` False) or in update GFLOP/s (``gflop`` True)."""
+    """One of the speed issues' targets: a configuration of ours and the least it must reach, as a
+    multiple of Stable-Baselines3's steps/s (``gflop`` False) or in update GFLOP/s (``gflop`` True):
+    ``least`` where bench trains in bf16-mixed (a CPU with bf16 matrix units), ``least_fp32`` where
+    it trains in fp32 (a CPU without them; None: no target there)."""
 
     env: str
     actor: str
     seeds: int
     least: float
+    least_fp32: float | None = None
     gflop: bool = False
+
+    def least_for(self, precision: str) -> float | None:
+        """The target for a line of ``precision``."""
+        return self.least_fp32 if precision == "fp32" else self.least
 
     @property
     def name(self) -> str:
@@ -40,10 +47,12 @@ class Target:
         what = ": update GFLOP/s" if self.gflop else ""
         return f"{self.actor} {self.seeds} seed{'s' if self.seeds > 1 else ''}, {self.env}{what}"
 
-    @property
-    def goal(self) -> str:
-        """The target as printed: a ratio or GFLOP/s."""
-        return f">= {self.least:g} GFLOP/s" if self.gflop else f">= {self.least:g}x"
+    def goal(self, precision: str) -> str:
+        """The target for ``precision`` as printed: a ratio or GFLOP/s, or a dash where it has none."""
+        least = self.least_for(precision)
+        if least is None:
+            return "–"
+        return f">= {least:g} GFLOP/s" if self.gflop else f">= {least:g}x"
 
     def matches(self, line: dict[str, Any]) -> bool:
         """Whether ``line`` (one `mdcsan bench --json` object) measured this target's configuration."""
@@ -51,11 +60,11 @@ class Target:
 
 
 TARGETS = (
-    Target("Hopper-v5", "mdc-san", 10, 5.0),
-    Target("Hopper-v5", "dan", 10, 9.0),
-    Target("Hopper-v5", "mdc-san", 1, 1.6),
+    Target("Hopper-v5", "mdc-san", 10, 5.0, 4.0),
+    Target("Hopper-v5", "dan", 10, 9.0, 7.0),
+    Target("Hopper-v5", "mdc-san", 1, 1.6, 1.5),
     Target("HalfCheetah-v5", "mdc-san", 10, 4.0),
-    Target("Ant-v5", "mdc-san", 10, 4.0),
+    Target("Ant-v5", "mdc-san", 10, 4.0, 2.5),
     Target("Hopper-v5", "mdc-san", 10, 250.0, gflop=True),
 )
 
@@ -132,11 +141,12 @@ def fmt(target: Target, value: float | None) -> str:
     return f"{value:.1f}" if target.gflop else f"{value:.2f}x"
 
 
-def met(target: Target, value: float | None) -> str:
-    """Whether ``value`` reaches the target."""
+def met(target: Target, value: float | None, precision: str) -> str:
+    """Whether ``value`` (of a line of ``precision``) reaches the target."""
+    least = target.least_for(precision)
     if value is None:
         return "not measured"
-    return "yes" if value >= target.least else "no"
+    return "no target" if least is None else "yes" if value >= least else "no"
 
 
 def one_run(path: str) -> None:
@@ -152,7 +162,7 @@ def one_run(path: str) -> None:
         base = "" if fig is None or fig.baseline is None or target.gflop else f"{fig.baseline:.1f}"
         value = None if fig is None else fig.value
         print(f"| {target.name} | {precision} | {'' if fig is None else fig.layout} | {ours} | {base} | "
-              f"{fmt(target, value)} | {target.goal} | {met(target, value)} |")
+              f"{fmt(target, value)} | {target.goal(precision)} | {met(target, value, precision)} |")
 
 
 def side_by_side(paths: list[str]) -> None:
@@ -167,9 +177,10 @@ def side_by_side(paths: list[str]) -> None:
         values = [None if key not in run else run[key].value for run in runs]
         measured = [v for v in values if v is not None]
         median = fmt(target, statistics.median(measured)) if measured else ""
-        hits = f"{sum(v >= target.least for v in measured)} of {len(measured)}" if measured else ""
+        least = target.least_for(precision)
+        hits = f"{sum(v >= least for v in measured)} of {len(measured)}" if measured and least is not None else ""
         cells = " | ".join(fmt(target, v) for v in values)
-        print(f"| {target.name} | {precision} | {target.goal} | {cells} | {median} | {hits} |")
+        print(f"| {target.name} | {precision} | {target.goal(precision)} | {cells} | {median} | {hits} |")
     sb3_runs = [read_run(path)[1] for path in paths]
     for env in dict.fromkeys(s.get("env") for run in sb3_runs for s in run):
         means = [statistics.mean(s["seed_steps_per_s"] for s in same) if same else None
