@@ -79,7 +79,7 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -626,7 +626,7 @@ def keep_busy(cases: list[Case], stop: Any) -> None:
 
 
 @contextlib.contextmanager
-def busy_cores(count: int, cases: list[Case]) -> Any:
+def busy_cores(count: int, cases: list[Case]) -> Iterator[None]:
     """``count`` processes running :func:`keep_busy` on ``cases`` for the duration of the block."""
     ctx = multiprocessing.get_context("spawn")
     stop = ctx.Event()

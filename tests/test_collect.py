@@ -23,7 +23,7 @@ def test_statistics_given_as_inputs_normalize_as_the_held_ones(mode):
     norm = _norm(mode)
     raw = torch.randn(len(SEEDS), OBS) * 8
     held = norm.normalize_counting_clipped(raw)
-    given = norm.normalize_counting_clipped(raw, norm.stats())
+    given = norm.normalize_counting_clipped(raw, norm.scale(norm.stats()))
     assert torch.equal(held[0], given[0]) and torch.equal(held[1], given[1])
     assert held[1].sum() > 0  # some components lie 3 standard deviations out
 

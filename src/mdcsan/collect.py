@@ -48,7 +48,7 @@ class ActingStep:
     def pure(self, raw: torch.Tensor, count: torch.Tensor, mean: torch.Tensor,
              m2: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The step on ``raw [E, obs_dim]`` with the statistics given (:meth:`RunningNorm.stats`)."""
-        seen, clipped = self.norm.normalize_counting_clipped(raw, (count, mean, m2))
+        seen, clipped = self.norm.normalize_counting_clipped(raw, self.norm.scale((count, mean, m2)))
         a, stats = self.policy(seen.unsqueeze(1))
         a = a[:, 0]
         diag = {"obs_clipped": clipped, "act_saturated": (a.abs() > SATURATED).to(torch.float32).mean(dim=1)}

@@ -47,6 +47,8 @@ class Batch(NamedTuple):
 #: Running observation statistics per seed: ``count [E, 1]``, ``mean [E, obs_dim]`` and ``m2 [E, obs_dim]``
 #: (the sum of squared deviations from the mean), float64.
 Stats = tuple[Tensor, Tensor, Tensor]
+#: What standardising reads of the statistics: ``mean`` and ``1 / sqrt(var + eps)``, ``[E, obs_dim]`` float32.
+Scale = tuple[Tensor, Tensor]
 
 
 def welford_var(count: Tensor, m2: Tensor) -> Tensor:
@@ -80,7 +82,7 @@ class RunningNorm:
 
     def stats(self) -> Stats:
         """The statistics as they stand: ``count [E, 1]``, ``mean`` and ``m2 [E, obs_dim]``
-        (float64), for :meth:`normalize_counting_clipped` in a function of tensors."""
+        (float64), for :meth:`scale` in a function of tensors."""
         return self.count, self.mean, self.m2
 
     def update(self, obs: Tensor, mask: Tensor | None = None) -> None:
@@ -108,38 +110,39 @@ class RunningNorm:
         self.count = count
         self._cache = None
 
-    def _scale(self, stats: Stats | None = None) -> tuple[Tensor, Tensor]:
+    def scale(self, stats: Stats | None = None) -> Scale:
+        """The :data:`Scale` of ``stats`` (:meth:`stats`, given as arguments so that a compiled
+        function reads them as inputs), or of the statistics held, computed once per change."""
         if stats is not None:
             count, mean, m2 = stats
             return mean.to(torch.float32), torch.rsqrt(welford_var(count, m2) + self.eps).to(torch.float32)
         if self._cache is None:
-            self._cache = self._scale(self.stats())
+            self._cache = self.scale(self.stats())
         return self._cache
 
-    def standardize(self, obs: Tensor, stats: Stats | None = None) -> Tensor:
+    def standardize(self, obs: Tensor, scale: Scale | None = None) -> Tensor:
         """``(obs - mean) / sqrt(var + eps)`` in float32, unclipped, whatever the mode; ``obs [E, ..., obs_dim]``.
-        ``stats``: :meth:`stats`, given as arguments (so that a compiled function reads them as
-        inputs); the statistics held otherwise."""
-        mean, inv_std = self._scale(stats)
+        ``scale``: :meth:`scale` of given statistics; the held statistics' otherwise."""
+        mean, inv_std = self.scale() if scale is None else scale
         shape = (mean.shape[0],) + (1,) * (obs.ndim - 2) + (mean.shape[1],)
         return (obs - mean.view(shape)) * inv_std.view(shape)
 
-    def normalize(self, obs: Tensor, stats: Stats | None = None) -> Tensor:
-        """What the networks see of ``obs [E, ..., obs_dim]``, by the mode; ``stats`` as for
+    def normalize(self, obs: Tensor, scale: Scale | None = None) -> Tensor:
+        """What the networks see of ``obs [E, ..., obs_dim]``, by the mode; ``scale`` as for
         :meth:`standardize`."""
         if self.mode == "none":
             return obs.to(torch.float32)
-        return self._seen(obs, self.standardize(obs, stats))
+        return self._seen(obs, self.standardize(obs, scale))
 
     def clipped_fraction(self, obs: Tensor) -> Tensor:
         """Per seed, the fraction of components of ``obs [E, ..., obs_dim]`` at least ``clip``
         running standard deviations from the mean (what mode ``clip`` clips), ``[E]``."""
         return self.normalize_counting_clipped(obs)[1]
 
-    def normalize_counting_clipped(self, obs: Tensor, stats: Stats | None = None) -> tuple[Tensor, Tensor]:
+    def normalize_counting_clipped(self, obs: Tensor, scale: Scale | None = None) -> tuple[Tensor, Tensor]:
         """:meth:`normalize` and :meth:`clipped_fraction` of ``obs`` at the cost of one
-        standardisation (acting needs both at every step); ``stats`` as for :meth:`standardize`."""
-        z = self.standardize(obs, stats)
+        standardisation (acting needs both at every step); ``scale`` as for :meth:`standardize`."""
+        z = self.standardize(obs, scale)
         return self._seen(obs, z), (z.abs() >= self.clip).to(torch.float32).flatten(1).mean(dim=1)
 
     def _seen(self, obs: Tensor, z: Tensor) -> Tensor:

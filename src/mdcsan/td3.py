@@ -200,8 +200,8 @@ class TD3:
         smoothing noise (TD3: ``clip(N(0, sigma), -c, c)``). Returns the per-seed losses ``[E]``,
         Q1 ``[E, B]`` and the normalised observations, which the actor's loss reads. One function
         of tensors, so that the compiled update does the normalisation in its graph."""
-        cfg, stats = self.cfg, (count, mean, m2)
-        obs, next_obs = self.norm.normalize(obs, stats), self.norm.normalize(next_obs, stats)
+        cfg, scale = self.cfg, self.norm.scale((count, mean, m2))
+        obs, next_obs = self.norm.normalize(obs, scale), self.norm.normalize(next_obs, scale)
         noise = (eps * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
         loss, q1 = self.critic_loss(obs, next_obs, act, rew, term, noise)
         return loss, q1, obs

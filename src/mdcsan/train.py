@@ -110,7 +110,7 @@ class Trainer:
         td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
                             cfg.actor_lr or self.actor.default_lr, cfg.critic_lr, cfg.precision)
         self.td3 = TD3(self.actor, critic, self.norm, td3_cfg)
-        # acting and evaluation call the actor's whole forward pass, compiled like the update
+        # evaluation calls the actor's whole forward pass and acting its ActingStep, both compiled like the update
         self.policy = self.actor.forward_with_stats
         if cfg.use_fused():
             self.td3.compile()
