@@ -216,7 +216,7 @@ def training_step(trainer: Trainer, times: dict[str, float] | None = None) -> No
     t0 = time.perf_counter()
     with label("step"):
         with label("act"):
-            a, _ = trainer.collect.act(trainer.policy, trainer.step)
+            a, _ = trainer.collect.act(trainer.acting, trainer.step)
         t1 = time.perf_counter()
         with label("env"):
             trainer.collect.step(a, trainer.step + 1)

@@ -4,6 +4,11 @@
         --out benchmarks/results/hours/hours-DATE.jsonl      # one bench per configuration
     python benchmarks/reproduction_hours.py table benchmarks/results/hours/hours-DATE.jsonl
 
+With `--seeds-per-run K`, `measure` benches the blocks of at most K seeds that `mdcsan experiment
+--seeds-per-run K` trains as processes of their own (run folders `NAME_seedsA-B`), one block of
+each size, and `table` gives the hours of one such run and how many runs there are. Under
+`taskset -c CORE` the bench sees one core, as a grid run pinned to that core does.
+
 `measure` runs, for every configuration of the grids, `mdcsan bench` with the configuration's
 task, actor, coding, neuron, seeds and evaluation episodes and bench's own speed choices (those a
 training run of the grid takes: the machine's layout of worker processes and precision), and
@@ -34,7 +39,7 @@ from typing import Any
 
 from mdcsan.config import train_flags
 from mdcsan.experiment import expand_grid, load_grid
-from mdcsan.experiment.grid import Configuration
+from mdcsan.experiment.grid import Configuration, select_tasks, split_seeds
 
 #: Steps of an evaluation episode counted per evaluation (Gymnasium's MuJoCo time limit).
 EPISODE_STEPS = 1000
@@ -48,9 +53,15 @@ def bench_command(c: Configuration, steps: int, warmup: int) -> list[str]:
 
 
 def measure(args: argparse.Namespace) -> int:
-    configurations = [c for g in args.grids for c in expand_grid(load_grid(g))]
+    configurations = []
+    for c in select_tasks([c for g in args.grids for c in expand_grid(load_grid(g))], args.envs):
+        # blocks of the same size train at the same speed: bench the first, count the others
+        sizes: dict[int, list[Configuration]] = {}
+        for block in split_seeds([c], args.seeds_per_run):
+            sizes.setdefault(len(block.train.seeds), []).append(block)
+        configurations += [(same[0], len(same)) for same in sizes.values()]
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for i, c in enumerate(configurations, 1):
+    for i, (c, blocks) in enumerate(configurations, 1):
         cmd = bench_command(c, args.steps, args.warmup)
         print(f"[{i}/{len(configurations)}] {c.name}: {' '.join(cmd)}", file=sys.stderr, flush=True)
         # this interpreter's mdcsan, so that the script runs without the environment activated
@@ -60,7 +71,7 @@ def measure(args: argparse.Namespace) -> int:
             continue
         result = json.loads(done.stdout.strip().splitlines()[-1])
         t = c.train
-        result.update(configuration=c.name, total_steps=t.total_steps, eval_every=t.eval_every,
+        result.update(configuration=c.name, blocks=blocks, total_steps=t.total_steps, eval_every=t.eval_every,
                       eval_episodes=t.eval_episodes)
         with args.out.open("a") as f:
             f.write(json.dumps(result) + "\n")
@@ -83,18 +94,20 @@ def hours(r: dict[str, Any]) -> tuple[float, float]:
 
 def table(args: argparse.Namespace) -> int:
     lines = [json.loads(line) for path in args.files for line in path.read_text().splitlines() if line.strip()]
-    print("| configuration | layout | precision | steps/s per seed | training h | evaluation h | hours |")
-    print("|---|---|---|---:|---:|---:|---:|")
+    print("| configuration | runs | layout | precision | steps/s per seed | training h | evaluation h "
+          "| hours per run |")
+    print("|---|---:|---|---|---:|---:|---:|---:|")
     total = 0.0
     for r in lines:
         train_h, eval_h = hours(r)
-        total += train_h + eval_h
+        runs = r.get("blocks", 1)
+        total += runs * (train_h + eval_h)
         blocks = " + ".join(str(p["seeds"]) for p in r.get("per_process") or [r])
         layout = f"{r['processes']} process{'es' if r['processes'] != 1 else ''} ({blocks} seeds), " \
                  f"{r['threads']} thread{'s' if r['threads'] != 1 else ''} each"
-        print(f"| {r['configuration']} | {layout} | {r['precision']} | {r['steps_per_s_per_seed']:.1f} | "
+        print(f"| {r['configuration']} | {runs} | {layout} | {r['precision']} | {r['steps_per_s_per_seed']:.1f} | "
               f"{train_h:.2f} | {eval_h:.2f} | {train_h + eval_h:.2f} |")
-    print(f"| all, one after another | | | | | | {total:.1f} |")
+    print(f"| all, one after another | | | | | | | {total:.1f} |")
     return 0
 
 
@@ -106,6 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--out", type=Path, required=True, help="JSON lines file to append to")
     m.add_argument("--steps", type=int, default=1000, help="bench's measured steps (default 1000)")
     m.add_argument("--warmup", type=int, default=300, help="bench's random steps first (default 300)")
+    m.add_argument("--envs", nargs="+", metavar="TASK", help="only the configurations of these tasks (default: all)")
+    m.add_argument("--seeds-per-run", type=int, metavar="K",
+                   help="bench each block of at most K seeds, as mdcsan experiment --seeds-per-run K runs them "
+                   "(default: each configuration's seeds together)")
     m.set_defaults(func=measure)
     t = sub.add_parser("table", help="expected hours from measured lines")
     t.add_argument("files", nargs="+", type=Path)
