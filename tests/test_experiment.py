@@ -253,7 +253,8 @@ def test_configuration_locked_by_another_process_is_not_run(tmp_path, capsys):
 
 def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
     """--seeds-per-run K: each configuration trains as near-equal runs of at most K seeds, each in
-    its own folder and process, every seed exactly once; K >= all seeds keeps the folder name."""
+    its own folder and process, every seed exactly once; the folder names its block's seeds even
+    when there is one block, so that runs of a configuration's other seeds never share it."""
     full = expand_grid(load_grid("paper-main"))
     blocks = split_seeds(full, 4)
     assert len(blocks) == 3 * len(full)
@@ -261,7 +262,10 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
     assert [(c.name.removeprefix(full[0].name), c.train.seeds) for c in first] == \
         [("_seeds0-3", [0, 1, 2, 3]), ("_seeds4-6", [4, 5, 6]), ("_seeds7-9", [7, 8, 9])]
     assert all(dataclasses.replace(c.train, seeds=full[0].train.seeds) == full[0].train for c in first)
-    assert [c.name for c in split_seeds(full, 10)] == [c.name for c in full]
+    assert [c.name for c in split_seeds(full, 10)] == [f"{c.name}_seeds0-9" for c in full]
+    assert [c.name for c in split_seeds(full, None)] == [c.name for c in full]
+    core0, core1 = (split_seeds(scale(full[:1], seeds=s), 3) for s in ([0, 1, 2], [3, 4]))
+    assert [c.name for c in core0 + core1] == [f"{full[0].name}_seeds0-2", f"{full[0].name}_seeds3-4"]
     names = [c.name for c in split_seeds(scale(full[:1], seeds=[3, 7]), 1)]
     assert names == [f"{full[0].name}_seed{s}" for s in (3, 7)]
     with pytest.raises(UserError, match="at least 1"):

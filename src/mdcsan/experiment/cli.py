@@ -38,10 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="only the configurations of these of the grid's tasks (default: all), e.g. --envs Hopper-v5")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds instead of the grid's")
     p.add_argument("--seeds-per-run", type=int, metavar="K",
-                   help="train each configuration's seeds as runs of at most K seeds (folders NAME_seedsA-B), one "
-                   "process each; smaller processes train faster per seed on a CPU, and with --backend ray they run "
-                   "side by side (on 2 cores: K = 5 for 10 seeds). mdcsan report pools the seeds again (default: "
-                   "all seeds in one run)")
+                   help="train each configuration's seeds as runs of at most K seeds (folders NAME_seedsA-B, "
+                   "NAME_seedA for one: runs of other seeds never share a folder), one process each; smaller "
+                   "processes train faster per seed on a CPU, and with --backend ray they run side by side (on 2 "
+                   "cores: K = 5 for 10 seeds). mdcsan report pools the seeds again (default: all seeds in one run)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), metavar="DIR",
                    help="folder of the run folders (default: runs)")
     p.add_argument("--dry-run", action="store_true",

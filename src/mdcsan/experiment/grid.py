@@ -151,11 +151,13 @@ def select_tasks(configurations: Sequence[Configuration], tasks: Sequence[str] |
 
 
 def split_seeds(configurations: Sequence[Configuration], per_run: int | None) -> list[Configuration]:
-    """Each configuration with more than ``per_run`` seeds as near-equal blocks of at most
-    ``per_run`` seeds, each its own run folder ``NAME_seedsA-B`` (first and last seed of the
-    block; ``NAME_seedA`` for one seed) and so its own training process; ``None`` keeps every
-    configuration whole. Smaller processes train faster per seed on a CPU (their tensors stay in
-    cache), and ``mdcsan report`` pools the blocks' seeds again."""
+    """Each configuration as near-equal blocks of at most ``per_run`` seeds, each its own run
+    folder ``NAME_seedsA-B`` (first and last seed of the block; ``NAME_seedA`` for one seed) and
+    so its own training process, a configuration of no more seeds as one such block; ``None``
+    keeps every configuration whole in ``NAME``. The folder names the block's seeds, so runs of
+    different seeds of one configuration (``--seeds 0 1 2`` on one core, ``--seeds 3 4`` on the
+    other) never share a folder. Smaller processes train faster per seed on a CPU (their tensors
+    stay in cache), and ``mdcsan report`` pools the blocks' seeds again."""
     if per_run is None:
         return list(configurations)
     if per_run < 1:
@@ -164,9 +166,6 @@ def split_seeds(configurations: Sequence[Configuration], per_run: int | None) ->
     for c in configurations:
         seeds = c.train.seeds
         blocks = -(-len(seeds) // per_run)
-        if blocks == 1:
-            out.append(c)
-            continue
         for block in seed_blocks(seeds, blocks):
             suffix = f"_seeds{block[0]}-{block[-1]}" if len(block) > 1 else f"_seed{block[0]}"
             out.append(Configuration(c.name + suffix, dataclasses.replace(c.train, seeds=block)))
