@@ -38,8 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from mdcsan.config import train_flags
-from mdcsan.experiment import expand_grid, load_grid
-from mdcsan.experiment.grid import Configuration, select_tasks, split_seeds
+from mdcsan.experiment import Configuration, expand_grid, load_grid, select_tasks, split_seeds
 
 #: Steps of an evaluation episode counted per evaluation (Gymnasium's MuJoCo time limit).
 EPISODE_STEPS = 1000
@@ -102,8 +101,8 @@ def table(args: argparse.Namespace) -> int:
         train_h, eval_h = hours(r)
         runs = r.get("blocks", 1)
         total += runs * (train_h + eval_h)
-        blocks = " + ".join(str(p["seeds"]) for p in r.get("per_process") or [r])
-        layout = f"{r['processes']} process{'es' if r['processes'] != 1 else ''} ({blocks} seeds), " \
+        per_process = " + ".join(str(p["seeds"]) for p in r.get("per_process") or [r])
+        layout = f"{r['processes']} process{'es' if r['processes'] != 1 else ''} ({per_process} seeds), " \
                  f"{r['threads']} thread{'s' if r['threads'] != 1 else ''} each"
         print(f"| {r['configuration']} | {runs} | {layout} | {r['precision']} | {r['steps_per_s_per_seed']:.1f} | "
               f"{train_h:.2f} | {eval_h:.2f} | {train_h + eval_h:.2f} |")
