@@ -283,6 +283,10 @@ def test_fig6_compares_dynamic_and_lif_neurons_of_the_same_spiking_actor(tmp_pat
     baseline = [line for line in lines if "PopSAN's LIF actor" in line]
     assert [line.split(" | ")[2:4] for line in baseline] == [["mdc-san", "lif-san (coding=pop-det)"]]
     assert "not in the paper" in baseline[0]
+    # the paper's and the re-run's MDC-SAN numbers (3636, 3446) are of dynamic neurons: none beside LIF
+    beside = written["table_md"].read_text().split("## Beside the published numbers")[1].split("## The paper's")[0]
+    assert "| Hopper-v5 | mdc-san | 20k | 1000.0 | 1000.0 [900.0, 1100.0] | 3636 | 3446 |" in beside
+    assert "mdc-san (neuron=lif" not in beside
     assert set(written["fig6"]) == {"Hopper-v5"}
     assert written["fig6"]["Hopper-v5"].name == "fig6_Hopper-v5.png"
     assert written["fig6"]["Hopper-v5"].read_bytes().startswith(PNG_MAGIC)
