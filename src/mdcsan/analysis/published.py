@@ -24,44 +24,14 @@ from ..envs import VARIANTS
 
 
 @dataclass(frozen=True)
-class Side:
-    """Configurations of ``actor`` whose options have the values in ``options`` (the others may be
-    anything): one side of an ordering claim, or the configuration a published number is of."""
-
-    actor: str
-    options: Mapping[str, Any] = field(default_factory=dict)
-
-    def matches(self, row: Mapping[str, Any]) -> bool:
-        """Whether a table row (with ``actor`` and its full ``options``) is of this side."""
-        return row["actor"] == self.actor and all(row.get("options", {}).get(k) == v for k, v in self.options.items())
-
-
-#: MDC-SAN as the paper trains it: population coding (C_pop) and dynamic neurons with theta*.
-MDC_SAN = Side("mdc-san", {"coding": "pop", "neuron": "dn"})
-
-
-@dataclass(frozen=True)
 class PublishedTable:
     """One published table: ``returns[actor][task family]``, with the source's own names for our
-    actors in ``names``; ``setting`` says under what protocol the numbers were made. Where the
-    published configuration of an actor had particular options (the paper's MDC-SAN: C_pop and
-    dynamic neurons), ``options[actor]`` holds them, and only our configurations with those options
-    are set beside its number."""
+    actors in ``names``; ``setting`` says under what protocol the numbers were made."""
 
     source: str
     setting: str
     names: Mapping[str, str]
     returns: Mapping[str, Mapping[str, float]]
-    options: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
-
-    def number(self, row: Mapping[str, Any]) -> float:
-        """This source's return for a table row of ours (``actor``, ``task`` and its full
-        ``options``); NaN where it has none for the row's actor and task family, or where the row's
-        options differ from the published configuration's."""
-        actor = row["actor"]
-        if not Side(actor, self.options.get(actor, {})).matches(row):
-            return math.nan
-        return self.returns.get(actor, {}).get(task_family(row["task"]), math.nan)
 
 
 def _by_task(values: tuple[float, float, float, float]) -> dict[str, float]:
@@ -79,7 +49,6 @@ PAPER_TABLE_1 = PublishedTable(
         "pop-dan": _by_task((5146, 10206, 4361, 3201)),
         "mdc-san": _by_task((5628, 11657, 5566, 3636)),
     },
-    options={"mdc-san": MDC_SAN.options},
 )
 
 #: An independent re-run (Xu et al., NeurIPS 2025, "Proxy Target"): Gymnasium v4, 5 seeds, 1M steps.
@@ -93,11 +62,22 @@ XU_2025 = PublishedTable(
         "mdc-san": _by_task((4800, 9147, 3964, 3446)),
         "ilc-san": _by_task((5584, 9222, 4200, 3403)),
     },
-    options={"mdc-san": MDC_SAN.options},
 )
 
 #: The tables ``mdcsan report`` sets beside ours, in this order.
 PUBLISHED: tuple[PublishedTable, ...] = (PAPER_TABLE_1, XU_2025)
+
+@dataclass(frozen=True)
+class Side:
+    """Configurations of ``actor`` whose options have the values in ``options`` (the others may be
+    anything): one side of an ordering claim, or the configuration a published number is of."""
+
+    actor: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def matches(self, row: Mapping[str, Any]) -> bool:
+        """Whether a table row (with ``actor`` and its full ``options``) is of this side."""
+        return row["actor"] == self.actor and all(row.get("options", {}).get(k) == v for k, v in self.options.items())
 
 
 @dataclass(frozen=True)
@@ -123,6 +103,14 @@ class Ordering:
 #: Fig. 6's claim, whose two configurations ``mdcsan report`` also plots alone.
 FIG6_CLAIM = "Fig. 6, DN above LIF (C_pop)"
 
+#: MDC-SAN as the paper trains it: population coding (C_pop) and dynamic neurons with theta*.
+MDC_SAN = Side("mdc-san", {"coding": "pop", "neuron": "dn"})
+
+#: The configurations the published actors were, where narrower than any of ours of that actor:
+#: both sources' MDC-SAN has C_pop and dynamic neurons, so no ``mdc-san --neuron lif`` is set
+#: beside its numbers.
+AS_PUBLISHED: Mapping[str, Side] = {"mdc-san": MDC_SAN}
+
 #: The paper's orderings: MDC-SAN above Pop-DAN above DAN (Fig. 3, Table 1; so MDC-SAN above DAN,
 #: its headline, checked on its own too; every reading of Pop-DAN's output units is a Pop-DAN); the
 #: dynamic neuron above LIF with the coding fixed to C_pop (Fig. 6: the same spiking actor, only its
@@ -144,14 +132,17 @@ def task_family(task: str) -> str:
 
 
 def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """For every table row of ours (``make_report``'s rows) that has a published number
-    (:meth:`PublishedTable.number`), the row's numbers beside each :data:`PUBLISHED` table's (NaN where that source has
-    none). Keys: ``task``, ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``,
-    ``final_ci_low``, ``final_ci_high``, ``final_step_max``, and one per source, its
-    :attr:`PublishedTable.source`."""
+    """For every table row of ours (``make_report``'s rows) of a configuration as published
+    (:data:`AS_PUBLISHED`) whose actor has a published number on its task, the row's numbers beside
+    each :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
+    ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``, ``final_ci_low``,
+    ``final_ci_high``, ``final_step_max``, and one per source, its :attr:`PublishedTable.source`."""
     out = []
     for row in rows:
-        published = {t.source: t.number(row) for t in PUBLISHED}
+        if not AS_PUBLISHED.get(row["actor"], Side(row["actor"])).matches(row):
+            continue
+        family = task_family(row["task"])
+        published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan) for t in PUBLISHED}
         if all(math.isnan(v) for v in published.values()):
             continue
         keys = ("task", "configuration", "actor", "max_avg_return", "final_iqm", "final_ci_low", "final_ci_high",
