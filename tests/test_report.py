@@ -225,10 +225,10 @@ def test_published_numbers_and_the_papers_orderings_beside_ours(runs, tmp_path):
     md = make_report(runs, tmp_path / "at-20k", until=20000)["table_md"].read_text()
     orderings = md.split("## The paper's orderings at this budget")[1]
     # at 20k only MDC-SAN above DAN can be checked (no pop-dan; no mdc-san on Walker2d): mdc-san's seed
-    # averages 200, 350 and finals 300, 300, 400 against dan's 70 and 60-80
+    # averages 200, 350 and finals 300, 300, 400 against dan's 70 and 60-80; 3 seeds against 2
     rows = [line for line in orderings.splitlines() if line.startswith(("| Hopper", "| Walker"))]
     assert len(rows) == 1
-    assert rows[0].startswith("| Hopper-v5 | Fig. 3, Table 1 | mdc-san | dan | holds: 350.0 vs 70.0 "
+    assert rows[0].startswith("| Hopper-v5 | Fig. 3, Table 1 | mdc-san, 3 seeds | dan, 2 seeds | holds: 350.0 vs 70.0 "
                               "| holds, intervals apart: 333.3 [")
 
 
@@ -242,6 +242,18 @@ def test_orderings_compare_only_runs_of_the_same_conventions(tmp_path):
     md = make_report([a, b, c], tmp_path / "out2")["table_md"].read_text()
     assert "| Hopper-v5 | Fig. 3, Table 1 | mdc-san | dan | reversed: 50.0 vs 100.0 | reversed, intervals apart" in md
     assert "mdc-san (obs_norm=clip) | dan |" not in md
+
+
+def test_an_ordering_names_the_seed_counts_where_they_differ(tmp_path):
+    """A cell still training (fewer seeds) is compared, and the row says how many seeds each side pools."""
+    dn = write_run(tmp_path / "dn", "Hopper-v5", "mdc-san", [0, 1], [(0, 10000, "500"), (1, 10000, "700")])
+    dan = write_run(tmp_path / "dan", "Hopper-v5", "dan", [0], [(0, 10000, "100")])
+    md = make_report([dn, dan], tmp_path / "out")["table_md"].read_text()
+    assert "| Hopper-v5 | Fig. 3, Table 1 | mdc-san, 2 seeds | dan, 1 seed | holds: 600.0 vs 100.0 |" in md
+    dan2 = write_run(tmp_path / "dan2", "Hopper-v5", "dan", [1], [(1, 10000, "300")])
+    md = make_report([dn, dan, dan2], tmp_path / "out2")["table_md"].read_text()
+    assert "| Hopper-v5 | Fig. 3, Table 1 | mdc-san | dan | holds: 600.0 vs 200.0 |" in md
+    assert " seeds |" not in md.split("## The paper's orderings at this budget")[1]
 
 
 def test_an_ordering_verdict_reads_the_intervals():

@@ -453,7 +453,8 @@ def _orderings_markdown(rows: list[dict[str, Any]]) -> list[str]:
         ("Each claim \"higher above lower\", task by task, between configurations trained with the same conventions "
          "and evaluated last at the same step: on Table 1's number (a point estimate) and on the final return's IQM, "
          "whose 95% intervals are *apart* when the higher's lower bound exceeds the lower's upper bound (or the "
-         "reverse); overlapping intervals do not settle the order."),
+         "reverse); overlapping intervals do not settle the order. Where the two pool different numbers of seeds, "
+         "each names its count: the one with fewer seeds is the less certain."),
         "",
         "| task | claim | higher | lower | Table 1: max avg return | final return IQM [95% CI] |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -462,8 +463,15 @@ def _orderings_markdown(rows: list[dict[str, Any]]) -> list[str]:
         hi, lo = by_label[(c["task"], c["higher"])], by_label[(c["task"], c["lower"])]
         table_1 = f"{c['table_1']}: {_fmt(hi['max_avg_return'])} vs {_fmt(lo['max_avg_return'])}"
         final = f"{c['final']}: {_fmt_final(hi)} vs {_fmt_final(lo)}"
-        lines.append(f"| {c['task']} | {c['claim']} | {c['higher']} | {c['lower']} | {table_1} | {final} |")
+        higher, lower = c["higher"], c["lower"]
+        if hi["n_seeds"] != lo["n_seeds"]:
+            higher, lower = f"{higher}, {_seeds(hi['n_seeds'])}", f"{lower}, {_seeds(lo['n_seeds'])}"
+        lines.append(f"| {c['task']} | {c['claim']} | {higher} | {lower} | {table_1} | {final} |")
     return lines
+
+
+def _seeds(n: int) -> str:
+    return "1 seed" if n == 1 else f"{n} seeds"
 
 
 def _fmt(value: float) -> str:
