@@ -244,6 +244,28 @@ def test_orderings_compare_only_runs_of_the_same_conventions(tmp_path):
     assert "mdc-san (obs_norm=clip) | dan |" not in md
 
 
+def test_the_energy_table_of_a_configuration_pools_the_seeds_of_its_folders(tmp_path):
+    """Seed blocks (`mdcsan experiment --seeds-per-run`) give one energy table with every seed."""
+    options = {"hidden_sizes": [3], "pop_size": 2, "out_pop_size": 2}
+    blocks = []
+    for name, seeds in (("seeds0-1", [0, 1]), ("seed2", [2])):
+        run = write_run(tmp_path / name, "Hopper-v5", "mdc-san", seeds,
+                        [(s, 10000, "100") for s in seeds], options)
+        config = json.loads((run / "config.json").read_text())
+        (run / "config.json").write_text(json.dumps({**config, "obs_dim": 2, "act_dim": 1}))
+        with (run / "firing_rates.csv").open("w", newline="") as f:
+            csv.writer(f).writerows([("seed", "step", "layer", "rate")] + [
+                (s, 10000, layer, 0.1 * (s + 1)) for s in seeds for layer in ("hidden1", "output")])
+        blocks.append(run)
+    written = make_report(blocks, tmp_path / "out")
+    assert len(written["energy"]) == 2  # one configuration: one table and one figure
+    table, figure = written["energy"]
+    assert table.suffix == ".csv" and figure.read_bytes().startswith(PNG_MAGIC)
+    with table.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["seed"], float(r["rate_hidden1"])) for r in rows] == [("0", 0.1), ("1", 0.2), ("2", pytest.approx(0.3))]
+
+
 def test_an_ordering_names_the_seed_counts_where_they_differ(tmp_path):
     """A cell still training (fewer seeds) is compared, and the row says how many seeds each side pools."""
     dn = write_run(tmp_path / "dn", "Hopper-v5", "mdc-san", [0, 1], [(0, 10000, "500"), (1, 10000, "700")])

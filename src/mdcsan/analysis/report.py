@@ -191,11 +191,12 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "table_md": table_md,
                                "table_csv": table_csv, "rows": rows}
     written["energy"] = []
-    for d in run_dirs:
-        if _has_firing_rates(Path(d)):
-            run = load_run(Path(d), until)
-            stem = out / f"energy_{_file_safe(run.task)}_{_file_safe(run.configuration)}"
-            rows_e = energy.energy_table(d, until)
+    for (task, label), runs in groups.items():
+        spiking = [r.path for r in runs if _has_firing_rates(r.path)]
+        if spiking:
+            # one table per configuration: the seeds of all its folders, as in Table 1
+            rows_e = sorted((row for d in spiking for row in energy.energy_table(d, until)), key=lambda r: r["seed"])
+            stem = out / f"energy_{_file_safe(task)}_{_file_safe(label)}"
             energy.write_csv(rows_e, stem.with_suffix(".csv"))
             energy.plot(rows_e, stem.with_suffix(".png"))
             written["energy"] += [stem.with_suffix(".csv"), stem.with_suffix(".png")]
