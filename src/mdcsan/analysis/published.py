@@ -67,6 +67,7 @@ XU_2025 = PublishedTable(
 #: The tables ``mdcsan report`` sets beside ours, in this order.
 PUBLISHED: tuple[PublishedTable, ...] = (PAPER_TABLE_1, XU_2025)
 
+
 @dataclass(frozen=True)
 class Side:
     """Configurations of ``actor`` whose options have the values in ``options`` (the others may be
