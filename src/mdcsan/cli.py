@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "mdcsan.analysis.report",
     "mdcsan.analysis.dynamics",
     "mdcsan.analysis.energy",
+    "mdcsan.analysis.fields",
     "mdcsan.experiment.cli",
     "mdcsan.prelearn",
     "mdcsan.bench",

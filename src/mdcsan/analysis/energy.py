@@ -44,6 +44,7 @@ from typing import Any
 from ..actors import DAN, Actor, PopDAN, SpikingActor, make_actor
 from ..config import read_record
 from ..errors import UserError
+from .tables import aligned, write_rows
 
 #: Energy of one 32-bit floating-point accumulate at 45 nm, in pJ (Horowitz 2014).
 E_AC_PJ = 0.9
@@ -237,10 +238,7 @@ def energy_table(run_dir: str | Path, until: int | None = None) -> list[dict[str
 
 def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """Write the table rows (:data:`TABLE_FIELDS`) to ``path``."""
-    with Path(path).open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=TABLE_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows(rows, TABLE_FIELDS, path)
 
 
 def plot(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
@@ -281,8 +279,7 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
              f"{r['mac_naive']:.0f}",
              f"{r['energy_pj'] / 1e3:.2f}", f"{r['pop_dan_energy_pj'] / 1e3:.2f}", f"{r['dan_energy_pj'] / 1e3:.2f}",
              f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}"] for r in rows]
-    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
-    return "\n".join("  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in [header, *body])
+    return aligned(header, body)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
