@@ -1,4 +1,4 @@
-"""A real short training run read by every tool downstream: report, energy, video."""
+"""A real short training run read by every tool downstream: report, energy, fields, video."""
 
 import json
 
@@ -25,7 +25,7 @@ def test_report_on_a_real_run(spiking_run, tmp_path, capsys):
     assert main(["report", str(spiking_run), "--out", str(out)]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == ["curves_Hopper-v5.png", "energy_Hopper-v5_mdc-san.csv", "energy_Hopper-v5_mdc-san.png",
-                     "table.csv", "table.md"]
+                     "rates_Hopper-v5.csv", "rates_Hopper-v5.png", "table.csv", "table.md"]
     table = (out / "table.md").read_text()
     assert "mdc-san" in table and "Hopper-v5" in table
 
@@ -36,6 +36,15 @@ def test_energy_of_a_real_run(spiking_run, capsys):
     rows = json.loads(capsys.readouterr().out)
     assert [r["seed"] for r in rows] == [0, 1] and all(r["step"] == 300 for r in rows)
     assert all(r["dan_energy_pj"] > 0 and r["energy_pj"] > 0 for r in rows)
+
+
+def test_fields_of_a_real_run(spiking_run, capsys):
+    """Training moves the encoder's fields: the actor updates of a 300-step run leave them off their start."""
+    capsys.readouterr()
+    assert main(["fields", str(spiking_run), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["step"] == 300 for r in rows)
+    assert all(r["mu_shift_max"] > 0 and r["gap_start"] == 0.0 for r in rows)
 
 
 def test_video_of_a_real_run(spiking_run, tmp_path):

@@ -326,3 +326,37 @@ def test_fig6_compares_dynamic_and_lif_neurons_of_the_same_spiking_actor(tmp_pat
     assert written["fig6"]["Hopper-v5"].read_bytes().startswith(PNG_MAGIC)
     # without the LIF configuration there is no Fig. 6 pair and no panel
     assert make_report([dn, lif_t8, dan], tmp_path / "out2")["fig6"] == {}
+
+
+def test_firing_rates_over_training_pool_the_seeds_of_a_configuration(tmp_path):
+    """rates_TASK.csv: per layer and evaluation step, the mean and std over the seeds of all of a
+    configuration's folders; runs without firing rates (dan) are left out; --until cuts the steps."""
+    def rates(run, values):
+        config = json.loads((run / "config.json").read_text())  # the sizes the energy table needs
+        (run / "config.json").write_text(json.dumps({**config, "obs_dim": 2, "act_dim": 1}))
+        with (run / "firing_rates.csv").open("w", newline="") as f:
+            csv.writer(f).writerows([("seed", "step", "layer", "rate"), *values])
+
+    tiny = {"hidden_sizes": [3], "pop_size": 2, "out_pop_size": 2}
+    a = write_run(tmp_path / "a", "Hopper-v5", "mdc-san", [0, 1],
+                  [(s, t, "100") for s in (0, 1) for t in (10000, 20000)], tiny)
+    rates(a, [(0, 10000, "output", 0.2), (0, 10000, "hidden1", 0.1), (1, 10000, "hidden1", 0.3),
+              (0, 20000, "hidden1", 0.5), (1, 20000, "hidden1", 0.7)])
+    b = write_run(tmp_path / "b", "Hopper-v5", "mdc-san", [2], [(2, 10000, "100")], tiny)
+    rates(b, [(2, 10000, "hidden1", 0.8), (2, 10000, "output", 0.2)])
+    dan = write_run(tmp_path / "dan", "Hopper-v5", "dan", [0], [(0, 10000, "50")])
+    written = make_report([a, b, dan], tmp_path / "out")
+    assert written["rates"]["Hopper-v5"].read_bytes().startswith(PNG_MAGIC)
+    with (tmp_path / "out" / "rates_Hopper-v5.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["configuration"] for r in rows} == {configuration_label("mdc-san", tiny)}
+    assert [(r["layer"], int(r["step"]), float(r["rate_mean"]), float(r["rate_std"]), int(r["n_seeds"]))
+            for r in rows] == [  # hidden1 before output, as the layers run
+        ("hidden1", 10000, pytest.approx(0.4), pytest.approx(math.sqrt((0.3**2 + 0.1**2 + 0.4**2) / 3)), 3),
+        ("hidden1", 20000, pytest.approx(0.6), pytest.approx(0.1), 2),
+        ("output", 10000, pytest.approx(0.2), pytest.approx(0.0), 2)]
+    make_report([a, b, dan], tmp_path / "out1", until=10000)
+    with (tmp_path / "out1" / "rates_Hopper-v5.csv").open(newline="") as f:
+        assert {int(r["step"]) for r in csv.DictReader(f)} == {10000}
+    assert make_report([dan], tmp_path / "out2")["rates"] == {}
+    assert not (tmp_path / "out2" / "rates_Hopper-v5.csv").exists()

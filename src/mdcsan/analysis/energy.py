@@ -170,10 +170,18 @@ def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[st
     }
 
 
-def _last_rates(path: Path, seeds: Sequence[int],
-                until: int | None = None) -> dict[int, tuple[int, dict[str, float]]]:
-    """``{seed: (last evaluation step, {layer: rate})}`` from a ``seed,step,layer,rate`` CSV; with
-    ``until``, the last evaluation at or before that step."""
+#: The layers a spiking actor's ``firing_rates.csv`` may hold, from input to output.
+LAYERS = ("input", "hidden1", "hidden2", "output", "output_fed_back")
+
+
+def read_firing_rates(path: Path, until: int | None = None) -> dict[int, dict[int, dict[str, float]]]:
+    """``{seed: {step: {layer: rate}}}`` from a ``seed,step,layer,rate`` CSV (a run's
+    ``firing_rates.csv``: spikes per neuron and timestep at each evaluation); with ``until``, only
+    the steps at or before it.
+
+    Raises:
+        UserError: the file is missing, lacks those columns, or has a line that does not parse.
+    """
     if not path.is_file():
         raise UserError(f"no {path.name} in {path.parent}: firing rates are written at each evaluation; "
                         "let the run reach its first evaluation")
@@ -191,6 +199,14 @@ def _last_rates(path: Path, seeds: Sequence[int],
                 raise UserError(f"{path}, line {line}: cannot read {row} ({err}); fix or delete that line") from err
             if until is None or step <= until:
                 by_seed.setdefault(seed, {}).setdefault(step, {})[row["layer"]] = rate
+    return by_seed
+
+
+def _last_rates(path: Path, seeds: Sequence[int],
+                until: int | None = None) -> dict[int, tuple[int, dict[str, float]]]:
+    """``{seed: (last evaluation step, {layer: rate})}`` of :func:`read_firing_rates`; with
+    ``until``, the last evaluation at or before that step."""
+    by_seed = read_firing_rates(path, until)
     absent_seeds = [s for s in seeds if s not in by_seed]
     if absent_seeds:
         when = "" if until is None else f" at or before step {until}"
@@ -226,7 +242,7 @@ def energy_table(run_dir: str | Path, until: int | None = None) -> list[dict[str
         ops = actor_ops(actor, rates)
         row: dict[str, Any] = {"seed": seed, "step": step, "coding": actor.coding}
         row.update({f"rate_{layer}": rates.get(layer)
-                    for layer in ("input", "hidden1", "hidden2", "output", "output_fed_back")})
+                    for layer in LAYERS})
         row.update(ops)
         row.update({"dan_mac": dan["mac"], "dan_energy_pj": dan["energy_pj"], "pop_dan_mac": pop_dan["mac"],
                     "pop_dan_energy_pj": pop_dan["energy_pj"],

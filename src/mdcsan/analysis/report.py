@@ -49,6 +49,7 @@ from .stats import (
     seed_average,
     smooth,
 )
+from .tables import write_rows
 
 #: Default width, in evaluations, of the centred moving average applied to the curves.
 DEFAULT_SMOOTH = 5
@@ -67,6 +68,10 @@ TABLE_COLUMNS = (
     "final_ci_low", "final_ci_high", "after_start_iqm", "after_start_ci_low", "after_start_ci_high", "n_seeds",
     "final_step_min", "final_step_max", "runs",
 )
+
+#: Columns of ``rates_TASK.csv``: each spiking configuration's firing rate per layer (spikes per
+#: neuron and timestep) at each evaluation step, averaged over the seeds evaluated there.
+RATE_COLUMNS = ("task", "configuration", "layer", "step", "rate_mean", "rate_std", "n_seeds")
 
 
 @dataclass(frozen=True)
@@ -142,7 +147,8 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     published numbers beside ours and the paper's orderings checked, where the runs' actors and
     tasks have them), ``table.csv`` (Table 1) and, for each task with both of Fig. 6's
     configurations (MDC-SAN with dynamic and with LIF neurons, C_pop), their curves alone
-    (``fig6_TASK.png``) into ``out``.
+    (``fig6_TASK.png``) into ``out``; for each task with spiking runs, their firing rates per layer
+    over training (``rates_TASK.csv``, ``rates_TASK.png``).
 
     Args:
         run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
@@ -151,7 +157,8 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
         until: when given, only the evaluations (and firing rates) at steps up to it count.
 
     Returns:
-        ``{"figures": {task: path}, "fig6": {task: path}, "table_md": path, "table_csv": path,
+        ``{"figures": {task: path}, "fig6": {task: path}, "rates": {task: figure path}, "table_md": path,
+        "table_csv": path,
         "rows": [table row dicts],
         "energy": [paths]}``; the energy table and figure (``mdcsan energy``) of every spiking run
         whose evaluations recorded firing rates.
@@ -174,10 +181,16 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
 
     rows = [_table_row(task, label, runs) for (task, label), runs in groups.items()]
     colours = _colours(sorted({label for _, label in groups}, key=_configuration_order))
-    figures, neuron_figures = {}, {}
+    figures, neuron_figures, rate_figures = {}, {}, {}
     for task in sorted({task for task, _ in groups}):
         task_groups = {label: runs for (t, label), runs in groups.items() if t == task}
         figures[task] = _plot_task(task, task_groups, colours, smooth, out / f"curves_{_file_safe(task)}.png")
+        rates = [row for label, runs in task_groups.items()
+                 for row in rate_rows(task, label, [r.path for r in runs if _has_firing_rates(r.path)], until)]
+        if rates:
+            stem = out / f"rates_{_file_safe(task)}"
+            write_rows(rates, RATE_COLUMNS, stem.with_suffix(".csv"))
+            rate_figures[task] = _plot_rates(task, rates, colours, stem.with_suffix(".png"))
         fig6 = {label for c in published.orderings([r for r in rows if r["task"] == task])
                 if c["claim"] == published.FIG6_CLAIM for label in (c["higher"], c["lower"])}
         if fig6:
@@ -188,8 +201,8 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
     table_md.write_text(_markdown(rows))
-    written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "table_md": table_md,
-                               "table_csv": table_csv, "rows": rows}
+    written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "rates": rate_figures,
+                               "table_md": table_md, "table_csv": table_csv, "rows": rows}
     written["energy"] = []
     for (task, label), runs in groups.items():
         spiking = [r.path for r in runs if _has_firing_rates(r.path)]
@@ -209,6 +222,30 @@ def _has_firing_rates(run_dir: Path) -> bool:
     return path.exists() and len(path.read_text().splitlines()) > 1
 
 
+def rate_rows(task: str, label: str, run_dirs: list[Path], until: int | None = None) -> list[dict[str, Any]]:
+    """The firing rates of one configuration's spiking run folders (their seeds pooled), per layer
+    and evaluation step: rows of :data:`RATE_COLUMNS`, the mean and standard deviation over the
+    seeds with a rate at that step; with ``until``, only the steps at or before it. Empty for no
+    folders."""
+    by_layer: dict[str, tuple[list[int], list[int], list[float]]] = {}
+    for run_dir in run_dirs:
+        for seed, steps in energy.read_firing_rates(run_dir / "firing_rates.csv", until).items():
+            for step, rates in steps.items():
+                for layer, rate in rates.items():
+                    seeds, layer_steps, values = by_layer.setdefault(layer, ([], [], []))
+                    seeds.append(seed)
+                    layer_steps.append(step)
+                    values.append(rate)
+    layers = [k for k in energy.LAYERS if k in by_layer] + sorted(set(by_layer) - set(energy.LAYERS))
+    rows = []
+    for layer in layers:
+        avg = seed_average(*by_layer[layer])
+        rows += [{"task": task, "configuration": label, "layer": layer, "step": int(step), "rate_mean": float(m),
+                  "rate_std": float(s), "n_seeds": int(n)}
+                 for step, m, s, n in zip(avg.steps, avg.mean, avg.std, avg.n_seeds, strict=True)]
+    return rows
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register the ``report`` subcommand."""
     parser = subparsers.add_parser(
@@ -217,8 +254,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Learning curves per task (mean over seeds with a band of half a standard deviation) and "
         "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
         "95% bootstrap CI), set beside the paper's Table 1 and an independent re-run (both at 1M steps), with the "
-        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task. Folders of the "
-        "same task and configuration are merged.",
+        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task; for spiking "
+        "runs, their firing rates per layer over training and their energy per action. Folders of the same task "
+        "and configuration are merged.",
     )
     parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
                         help="run folders written by `mdcsan train`")
@@ -236,7 +274,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan report`` from parsed arguments; prints what it wrote."""
     written = make_report(args.run_dirs, args.out, args.smooth, args.until)
-    for path in written["figures"].values():
+    for path in [*written["figures"].values(), *written["rates"].values()]:
         print(path)
     print(written["table_md"])
     print(written["table_csv"])
@@ -347,6 +385,33 @@ def _plot_task(task: str, groups: dict[str, list[Run]], colours: dict[str, Any],
     fig.text(0.01, 0.01, f"Line: mean over the seeds evaluated at each step; band: ±½ std over those seeds; "
              f"{smoothing}.", fontsize=7, color="0.35")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path)
+    return path
+
+
+def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], path: Path) -> Path:
+    layers = list(dict.fromkeys(r["layer"] for r in rows))
+    fig = Figure(figsize=(3.2 * len(layers) + 0.6, 3.4), dpi=120)
+    axes = fig.subplots(1, len(layers), sharey=True, squeeze=False)[0]
+    for ax, layer in zip(axes, layers, strict=True):
+        for label in dict.fromkeys(r["configuration"] for r in rows):
+            mine = [r for r in rows if r["configuration"] == label and r["layer"] == layer]
+            if not mine:
+                continue
+            steps = [r["step"] for r in mine]
+            mean = [r["rate_mean"] for r in mine]
+            ax.plot(steps, mean, color=colours[label], lw=1.5, label=label)
+            ax.fill_between(steps, [m - 0.5 * r["rate_std"] for m, r in zip(mean, mine, strict=True)],
+                            [m + 0.5 * r["rate_std"] for m, r in zip(mean, mine, strict=True)],
+                            color=colours[label], alpha=0.2, lw=0)
+        ax.set_title(layer, fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("spikes per neuron and timestep")
+    axes[0].legend(loc="best", fontsize=7, frameon=False)
+    fig.suptitle(f"{task}: firing rates at each evaluation (line: mean over seeds; band: ±½ std)", fontsize=10)
+    fig.tight_layout()
     fig.savefig(path)
     return path
 
