@@ -236,9 +236,8 @@ def rate_rows(task: str, label: str, run_dirs: list[Path], until: int | None = N
                     seeds.append(seed)
                     layer_steps.append(step)
                     values.append(rate)
-    layers = [k for k in energy.LAYERS if k in by_layer] + sorted(set(by_layer) - set(energy.LAYERS))
     rows = []
-    for layer in layers:
+    for layer in _layer_order(set(by_layer)):
         avg = seed_average(*by_layer[layer])
         rows += [{"task": task, "configuration": label, "layer": layer, "step": int(step), "rate_mean": float(m),
                   "rate_std": float(s), "n_seeds": int(n)}
@@ -390,7 +389,7 @@ def _plot_task(task: str, groups: dict[str, list[Run]], colours: dict[str, Any],
 
 
 def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], path: Path) -> Path:
-    layers = list(dict.fromkeys(r["layer"] for r in rows))
+    layers = _layer_order({r["layer"] for r in rows})
     fig = Figure(figsize=(3.2 * len(layers) + 0.6, 3.4), dpi=120)
     axes = fig.subplots(1, len(layers), sharey=True, squeeze=False)[0]
     for ax, layer in zip(axes, layers, strict=True):
@@ -414,6 +413,11 @@ def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], 
     fig.tight_layout()
     fig.savefig(path)
     return path
+
+
+def _layer_order(layers: set[str]) -> list[str]:
+    """``layers`` from input to output (:data:`energy.LAYERS`), any other name after them, sorted."""
+    return [k for k in energy.LAYERS if k in layers] + sorted(layers - set(energy.LAYERS))
 
 
 def _colours(labels: list[str]) -> dict[str, Any]:
