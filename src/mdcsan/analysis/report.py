@@ -34,6 +34,7 @@ from typing import Any
 
 from matplotlib import colormaps
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, default_options, recorded_options
@@ -390,7 +391,7 @@ def _plot_task(task: str, groups: dict[str, list[Run]], colours: dict[str, Any],
 
 def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], path: Path) -> Path:
     layers = _layer_order({r["layer"] for r in rows})
-    fig = Figure(figsize=(3.2 * len(layers) + 0.6, 3.4), dpi=120)
+    fig = Figure(figsize=(3.2 * len(layers) + 2.4, 3.4), dpi=120, layout="constrained")
     axes = fig.subplots(1, len(layers), sharey=True, squeeze=False)[0]
     for ax, layer in zip(axes, layers, strict=True):
         for label in dict.fromkeys(r["configuration"] for r in rows):
@@ -408,9 +409,11 @@ def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], 
         ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("spikes per neuron and timestep")
-    axes[0].legend(loc="best", fontsize=7, frameon=False)
+    # one legend for all panels: a configuration may lack a layer (only some codings spike at the input)
+    labels = list(dict.fromkeys(r["configuration"] for r in rows))
+    handles = [Line2D([], [], color=colours[label], lw=1.5) for label in labels]
+    fig.legend(handles, labels, loc="outside right upper", fontsize=7, frameon=False)
     fig.suptitle(f"{task}: firing rates at each evaluation (line: mean over seeds; band: ±½ std)", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path)
     return path
 
