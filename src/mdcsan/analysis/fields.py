@@ -41,7 +41,7 @@ GAP_POINTS = 1201
 #: Columns of ``fields.csv``: one row per receptive field.
 FIELD_COLUMNS = ("run", "seed", "step", "dim", "field", "mu_start", "mu", "sigma_start", "sigma")
 #: Columns of ``fields_summary.csv``: one row per seed.
-SUMMARY_COLUMNS = ("run", "seed", "step", "mu_shift_mean", "mu_shift_max", "sigma_ratio_median",
+SUMMARY_COLUMNS = ("run", "seed", "step", "clip", "mu_shift_mean", "mu_shift_max", "sigma_ratio_median",
                    "sigma_ratio_min", "sigma_ratio_max", "outside_clip", "gap_start", "gap", "gap_worst_dim")
 
 
@@ -97,7 +97,8 @@ def _last_steps(run_dir: Path) -> dict[int, int]:
 def fields_tables(run_dirs: Sequence[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The per-seed summary rows (:data:`SUMMARY_COLUMNS`) and per-field rows (:data:`FIELD_COLUMNS`)
     of every seed's policy in ``run_dirs``; ``step`` is the seed's last evaluation (the one its
-    policy was saved at), empty where the run has no ``evaluations.csv``.
+    policy was saved at), empty where the run has no ``evaluations.csv``; ``clip`` the bound of the
+    normalised state the gap is measured within.
 
     Raises:
         UserError: a folder holds no policies, or a policy has no population encoder.
@@ -118,7 +119,7 @@ def fields_tables(run_dirs: Sequence[Path]) -> tuple[list[dict[str, Any]], list[
             shift, ratio = np.abs(mu - mu0), sigma / sigma0
             dim_gap = gap(mu, sigma, policy.clip)
             summary.append({
-                "run": str(run_dir), "seed": seed, "step": step,
+                "run": str(run_dir), "seed": seed, "step": step, "clip": policy.clip,
                 "mu_shift_mean": float(shift.mean()), "mu_shift_max": float(shift.max()),
                 "sigma_ratio_median": float(np.median(ratio)), "sigma_ratio_min": float(ratio.min()),
                 "sigma_ratio_max": float(ratio.max()), "outside_clip": float((np.abs(mu) > policy.clip).mean()),
@@ -139,7 +140,7 @@ def plot_seed(fields: Sequence[Mapping[str, Any]], clip: float, path: Path) -> N
     cols = min(len(dims), 6)
     rows = math.ceil(len(dims) / cols)
     fig = Figure(figsize=(2.4 * cols, 1.7 * rows + 0.6), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)).ravel()
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False).ravel()
     s = np.linspace(-clip, clip, 400)
     for ax, dim in zip(axes, dims, strict=False):
         for r in (r for r in fields if int(r["dim"]) == dim):
@@ -196,7 +197,6 @@ def run(args: argparse.Namespace) -> int:
         write_rows(fields, FIELD_COLUMNS, args.out / "fields.csv")
         for row in summary:
             rows = [f for f in fields if f["run"] == row["run"] and f["seed"] == row["seed"]]
-            clip = load_policy(row["run"], row["seed"]).clip
-            plot_seed(rows, clip, args.out / f"fields_{Path(row['run']).name}_seed{row['seed']}.png")
+            plot_seed(rows, row["clip"], args.out / f"fields_{Path(row['run']).name}_seed{row['seed']}.png")
     print(json.dumps(summary, indent=2) if args.json else format_table(summary))
     return 0

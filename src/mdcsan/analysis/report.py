@@ -183,11 +183,12 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     rows = [_table_row(task, label, runs) for (task, label), runs in groups.items()]
     colours = _colours(sorted({label for _, label in groups}, key=_configuration_order))
     figures, neuron_figures, rate_figures = {}, {}, {}
+    # the folders of each configuration whose evaluations recorded firing rates (spiking runs)
+    spiking = {key: [r.path for r in runs if _has_firing_rates(r.path)] for key, runs in groups.items()}
     for task in sorted({task for task, _ in groups}):
         task_groups = {label: runs for (t, label), runs in groups.items() if t == task}
         figures[task] = _plot_task(task, task_groups, colours, smooth, out / f"curves_{_file_safe(task)}.png")
-        rates = [row for label, runs in task_groups.items()
-                 for row in rate_rows(task, label, [r.path for r in runs if _has_firing_rates(r.path)], until)]
+        rates = [row for label in task_groups for row in rate_rows(task, label, spiking[task, label], until)]
         if rates:
             stem = out / f"rates_{_file_safe(task)}"
             write_rows(rates, RATE_COLUMNS, stem.with_suffix(".csv"))
@@ -205,11 +206,10 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "rates": rate_figures,
                                "table_md": table_md, "table_csv": table_csv, "rows": rows}
     written["energy"] = []
-    for (task, label), runs in groups.items():
-        spiking = [r.path for r in runs if _has_firing_rates(r.path)]
-        if spiking:
+    for (task, label), dirs in spiking.items():
+        if dirs:
             # one table per configuration: the seeds of all its folders, as in Table 1
-            rows_e = sorted((row for d in spiking for row in energy.energy_table(d, until)), key=lambda r: r["seed"])
+            rows_e = sorted((row for d in dirs for row in energy.energy_table(d, until)), key=lambda r: r["seed"])
             stem = out / f"energy_{_file_safe(task)}_{_file_safe(label)}"
             energy.write_csv(rows_e, stem.with_suffix(".csv"))
             energy.plot(rows_e, stem.with_suffix(".png"))
