@@ -81,3 +81,13 @@ def test_theta_json_drives_mdcsan_train(prelearned, tmp_path):
     assert config["actor_options"]["theta"] == json.loads(theta_path.read_text())["theta"]
     with pytest.raises(UserError, match="learnable dynamic neurons"):
         learned_thetas(run_dir)
+
+
+def test_prelearn_takes_the_speed_settings_of_train(tmp_path):
+    """--precision reaches the pre-learning run as it reaches `mdcsan train`'s, recorded in its
+    config.json: a long pre-learning can pick the faster precision."""
+    out = tmp_path / "fast"
+    assert main(["prelearn", *SHORT, "--seeds", "0", "1", "--precision", "bf16-mixed", "--out", str(out)]) == 0
+    config = json.loads((out / "run" / "config.json").read_text())
+    assert (config["precision"], config["neuron"]) == ("bf16-mixed", "dn-learnable")
+    assert learned_thetas(out / "run").shape == (2 * SPIKING_NEURONS, 4)
