@@ -27,7 +27,7 @@ SB3 = "stable-baselines3 TD3"
 class Target:
     """One of the speed issues' targets: a configuration of ours and the least it must reach, as a
     multiple of Stable-Baselines3's steps/s (``gflop`` False) or in update GFLOP/s (``gflop`` True):
-    ``least`` where bench trains in bf16-mixed (a CPU with bf16 matrix units), ``least_fp32`` where
+    ``least`` where bench trains in bf16-mixed (a CPU with fast bf16 products), ``least_fp32`` where
     it trains in fp32 (a CPU without them; None: no target there)."""
 
     env: str

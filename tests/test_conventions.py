@@ -232,12 +232,14 @@ def test_popsan_protocol_sets_its_conventions_beneath_the_flags_given(tmp_path):
 
 def test_popsan_protocol_trains_in_fp32_where_a_long_run_would_take_bf16():
     from mdcsan.config import LONG_RUN_STEPS, machine_settings, resolve_config
+    from mdcsan.machine import Bf16Speed
+    amx = Bf16Speed("amx_bf16", 8.0)
     given = {"actor": "lif-san", "seeds": [0, 1], "total_steps": LONG_RUN_STEPS}
-    plain, _ = machine_settings(resolve_config(given, None), cores=2, bf16_unit="amx_bf16")
-    popsan, _ = machine_settings(resolve_config({**given, "protocol": "popsan"}, None), cores=2, bf16_unit="amx_bf16")
+    plain, _ = machine_settings(resolve_config(given, None), cores=2, bf16=amx)
+    popsan, _ = machine_settings(resolve_config({**given, "protocol": "popsan"}, None), cores=2, bf16=amx)
     assert (plain.precision, popsan.precision) == ("bf16-mixed", "fp32")
     asked, _ = machine_settings(resolve_config({**given, "protocol": "popsan", "precision": "bf16-mixed"}, None),
-                                cores=2, bf16_unit="amx_bf16")
+                                cores=2, bf16=amx)
     assert asked.precision == "bf16-mixed"  # beneath any flag given
 
 

@@ -111,6 +111,30 @@ def test_bf16_mixed_update_tracks_fp32():
     torch.testing.assert_close(results[1]["actor_loss"], results[0]["actor_loss"], rtol=0.05, atol=1e-2)
 
 
+@pytest.mark.slow
+def test_compiled_bf16_mixed_update_tracks_the_plain_fp32_one_on_this_cpu():
+    """The update that long CPU runs train with, compiled and in bf16-mixed, with Hopper's sizes
+    and the default networks (so the critic's and the hidden layers' products are large enough to
+    run in bf16), against the plain fp32 update: its first losses agree to bf16 accuracy, within
+    the tolerances of the eager check above, whatever bf16 arithmetic this CPU has (AMX tiles,
+    AVX-512 BF16 dot products, or oneDNN's emulation), and parameters stay fp32."""
+    from mdcsan.td3 import TD3Config
+
+    results = []
+    for precision, compiled in (("fp32", False), ("bf16-mixed", True)):
+        td3 = build("mdc-san", seeds=(0, 1), obs_dim=11, act_dim=3)
+        td3.cfg = TD3Config(actor_lr=1e-3, policy_delay=1, precision=precision)
+        if compiled:
+            td3.compile()
+        torch.manual_seed(0)
+        results.append(td3.update(batch(2, b=100, obs_dim=11, act_dim=3)))
+        assert all(p.dtype == torch.float32 for net in (td3.actor, td3.critic) for p in net.parameters())
+    plain, fast = results
+    for k in ("critic_loss", "q_mean", "actor_loss"):
+        assert fast[k].dtype == torch.float32
+        torch.testing.assert_close(fast[k], plain[k], rtol=0.05, atol=1e-2)
+
+
 def test_unknown_precision():
     import pytest
 

@@ -1,6 +1,6 @@
 """The speed settings left to the machine, and runs whose seeds train as blocks in worker processes.
 
-A long run on the CPU takes bf16-mixed where the CPU has bf16 matrix units and one worker process
+A long run on the CPU takes bf16-mixed where the CPU's bf16 products measure fast and one worker process
 per core; short runs stay fp32 in one process. A run of several workers is one run folder: its
 CSVs and policies are those of one process per block, merged, and it resumes exactly."""
 
@@ -22,7 +22,7 @@ import torch
 from mdcsan.cli import main
 from mdcsan.config import LONG_RUN_STEPS, TrainConfig, changed_settings, machine_settings
 from mdcsan.experiment import run_state
-from mdcsan.machine import bf16_matrix_unit, cpu_cores, cpu_flags
+from mdcsan.machine import MIN_BF16_SPEEDUP, Bf16Speed, bf16_hardware, bf16_speed, cpu_cores, cpu_flags
 from mdcsan.runs import load_policy
 
 SHORT = ["--env", "Hopper-v5", "--eval-every", "100", "--eval-episodes", "1", "--start-steps", "60",
@@ -39,27 +39,30 @@ def by_step(parts: list[list[dict[str, str]]]) -> list[dict[str, str]]:
     return sorted((r for p in parts for r in p), key=lambda r: int(r["step"]))
 
 
+AMX = Bf16Speed("amx_bf16", 8.0)
+
+
 def test_a_long_cpu_run_takes_bf16_and_a_worker_per_core_where_the_machine_has_them():
     seeds = list(range(10))
     long = TrainConfig(seeds=seeds, total_steps=LONG_RUN_STEPS)
-    chosen, notes = machine_settings(long, cores=2, bf16_unit="amx_bf16")
+    chosen, notes = machine_settings(long, cores=2, bf16=AMX)
     assert (chosen.precision, chosen.workers) == ("bf16-mixed", 2)
     assert any("amx_bf16" in n for n in notes) and any("workers 2" in n for n in notes)
-    chosen, notes = machine_settings(long, cores=2, bf16_unit=None)
+    chosen, notes = machine_settings(long, cores=2, bf16=None)
     assert (chosen.precision, chosen.workers) == ("fp32", 2)
-    assert any("no bf16 matrix units" in n for n in notes)
+    assert any("no bf16 arithmetic" in n for n in notes)
     assert machine_settings(TrainConfig(seeds=[0, 1, 2], total_steps=LONG_RUN_STEPS), cores=16,
-                            bf16_unit=None)[0].workers == 3  # at most one worker per seed
+                            bf16=None)[0].workers == 3  # at most one worker per seed
 
 
 def test_short_runs_cuda_runs_and_explicit_choices_are_left_as_they_are():
     short, _ = machine_settings(TrainConfig(seeds=list(range(10)), total_steps=LONG_RUN_STEPS - 1), cores=2,
-                                bf16_unit="amx_bf16")
+                                bf16=AMX)
     assert (short.precision, short.workers) == ("fp32", 1)
-    cuda, _ = machine_settings(TrainConfig(seeds=[0, 1], device="cuda"), cores=2, bf16_unit="amx_bf16")
+    cuda, _ = machine_settings(TrainConfig(seeds=[0, 1], device="cuda"), cores=2, bf16=AMX)
     assert (cuda.precision, cuda.workers) == ("fp32", 1)
     given = TrainConfig(seeds=[0, 1], precision="fp32", workers=1)
-    chosen, notes = machine_settings(given, cores=2, bf16_unit="amx_bf16")
+    chosen, notes = machine_settings(given, cores=2, bf16=AMX)
     assert chosen == given and notes == []
 
 
@@ -87,17 +90,35 @@ def test_the_cores_a_run_may_use_are_its_schedulers_share(monkeypatch):
     assert cpu_cores() == every  # never more than the process may run on
 
 
-def test_bf16_matrix_units_are_read_from_the_cpu_flags(tmp_path):
+def test_bf16_mixed_is_chosen_by_the_measured_speed_of_the_cpus_bf16_products():
+    long = TrainConfig(seeds=[0, 1], total_steps=LONG_RUN_STEPS)
+    fast = Bf16Speed("avx512_bf16", MIN_BF16_SPEEDUP)
+    chosen, notes = machine_settings(long, cores=2, bf16=fast)
+    assert chosen.precision == "bf16-mixed" and any("avx512_bf16" in n and "2.0x" in n for n in notes)
+    slow = Bf16Speed("avx512_bf16", 0.8)  # dot-product instructions that measure slower than fp32
+    chosen, notes = machine_settings(long, cores=2, bf16=slow)
+    assert chosen.precision == "fp32" and any("0.8x" in n and "under the 2x" in n for n in notes)
+    # this machine: the choice follows its own measurement, whatever its CPU
+    speed = bf16_speed()
+    mine, _ = machine_settings(long, cores=2)
+    assert mine.precision == ("bf16-mixed" if speed is not None and speed.pays else "fp32")
+    assert speed is None or (speed.flag == bf16_hardware() and speed.speedup > 0)
+
+
+def test_bf16_arithmetic_is_read_from_the_cpu_flags(tmp_path):
     x86 = tmp_path / "x86"
     x86.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx512f avx512_bf16 amx_tile amx_bf16\n\nprocessor\t: 1\n")
     arm = tmp_path / "arm"
     arm.write_text("processor\t: 0\nFeatures\t: fp asimd sve bf16 i8mm\n")
     old = tmp_path / "old"
     old.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16\n")
-    assert bf16_matrix_unit(cpu_flags(x86), "x86_64") == "amx_bf16"
-    assert bf16_matrix_unit(cpu_flags(arm), "aarch64") == "bf16"
-    assert bf16_matrix_unit(cpu_flags(old), "x86_64") is None  # vector bf16 dot products, no matrix units
-    assert bf16_matrix_unit(cpu_flags(tmp_path / "missing"), "x86_64") is None
+    avx2 = tmp_path / "avx2"
+    avx2.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n")
+    assert bf16_hardware(cpu_flags(x86), "x86_64") == "amx_bf16"  # matrix tiles named before dot products
+    assert bf16_hardware(cpu_flags(arm), "aarch64") == "bf16"
+    assert bf16_hardware(cpu_flags(old), "x86_64") == "avx512_bf16"  # bf16 dot products, no matrix tiles
+    assert bf16_hardware(cpu_flags(avx2), "x86_64") is None
+    assert bf16_hardware(cpu_flags(tmp_path / "missing"), "x86_64") is None
 
 
 def test_bench_measures_what_a_long_training_run_would_take(capsys):

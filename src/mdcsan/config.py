@@ -18,14 +18,14 @@ import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 
 from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, RECORDED_BEFORE, SpikingActor, default_options
 from .coding import CODINGS, READOUTS
 from .errors import UserError
-from .machine import bf16_matrix_unit, cpu_cores
+from .machine import MIN_BF16_SPEEDUP, Bf16Speed, bf16_speed, cpu_cores
 from .neurons import NEURON_KINDS
 from .replay import OBS_NORMS
 from .td3 import PRECISIONS
@@ -34,7 +34,7 @@ from .td3 import PRECISIONS
 RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkpoint_every", "fused")
 #: Runs at least this long take the fast settings unless told otherwise: fused (compiled) updates,
 #: whose one-off compilation (up to a few minutes on 2 cores, seconds with a warm cache) then pays
-#: for itself, bf16-mixed where the CPU has bf16 matrix units, and seed blocks in worker processes
+#: for itself, bf16-mixed where the CPU's bf16 products are fast, and seed blocks in worker processes
 #: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
 LONG_RUN_STEPS = 100_000
 #: Settings passed to the actor as they are (``make_actor``'s options) when given; None is the actor's default.
@@ -140,8 +140,9 @@ class TrainConfig:
                                                        action="store_false"))
     precision: str | None = field(default=None, metadata=flag(
         "fp32, or bf16-mixed: the update's larger matrix products in bf16, fp32 weights, optimiser and neuron state "
-        f"(default: bf16-mixed for runs of at least {LONG_RUN_STEPS} steps on a CPU with bf16 matrix units, "
-        "AMX-BF16 or Arm BF16; fp32 otherwise)", choices=list(PRECISIONS)))
+        f"(default: bf16-mixed for runs of at least {LONG_RUN_STEPS} steps on a CPU with bf16 arithmetic, AMX-BF16, "
+        f"AVX-512 BF16 or Arm BF16, whose bf16 products measure at least {MIN_BF16_SPEEDUP:g}x as fast as fp32's; "
+        "fp32 otherwise)", choices=list(PRECISIONS)))
     workers: int | None = field(default=None, metadata=flag(
         "train the seeds as N blocks in N processes side by side, one run folder and one --resume (default: for "
         f"runs of at least {LONG_RUN_STEPS} steps on the CPU, one per core and at most one per seed; else 1)",
@@ -345,28 +346,36 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
 
 
 def machine_settings(cfg: TrainConfig, cores: int | None = None,
-                     bf16_unit: str | None | bool = False) -> tuple[TrainConfig, list[str]]:
+                     bf16: Bf16Speed | None | Literal[False] = False) -> tuple[TrainConfig, list[str]]:
     """``cfg`` with the :data:`MACHINE_SETTINGS` it leaves open chosen, and a line for each choice
-    saying why (for log.txt). ``cores`` and ``bf16_unit`` (the flag of the CPU's bf16 matrix units,
-    None for none) default to this machine's.
+    saying why (for log.txt). ``cores`` and ``bf16`` (the CPU's bf16 arithmetic and its measured
+    speed, None for none; :func:`~mdcsan.machine.bf16_speed`) default to this machine's.
 
-    A run of at least :data:`LONG_RUN_STEPS` steps on the CPU trains in bf16-mixed where the CPU
-    has bf16 matrix units (it learned like fp32: results/learning/hopper-100k-2seed-probe) and splits its seeds into one
-    block per core (at most one per seed): on 2 cores ten seeds in one process reached 1.2-1.6x one
-    seed's throughput, two processes of five about twice that. Other runs: fp32, one process."""
+    A run of at least :data:`LONG_RUN_STEPS` steps on the CPU trains in bf16-mixed where the CPU's
+    bf16 products run at least :data:`~mdcsan.machine.MIN_BF16_SPEEDUP` times as fast as its fp32
+    ones (it learned like fp32: results/learning/hopper-100k-2seed-probe) and splits its seeds into
+    one block per core (at most one per seed): on 2 cores ten seeds in one process reached 1.2-1.6x
+    one seed's throughput, two processes of five about twice that. Other runs: fp32, one process."""
     long_cpu = cfg.total_steps >= LONG_RUN_STEPS and torch.device(cfg.device).type == "cpu"
     chosen: dict[str, Any] = {}
     notes = []
     if cfg.precision is None:
-        unit = bf16_matrix_unit() if bf16_unit is False else bf16_unit
-        if long_cpu and unit:
+        speed = (bf16_speed() if bf16 is False else bf16) if long_cpu else None
+        if speed is not None and speed.pays:
             chosen["precision"] = "bf16-mixed"
-            notes.append(f"precision bf16-mixed: a run of {cfg.total_steps} steps on a CPU with bf16 matrix units "
-                         f"({unit}); --precision fp32 for bitwise-reproducible fp32")
+            notes.append(f"precision bf16-mixed: a run of {cfg.total_steps} steps on a CPU whose bf16 products "
+                         f"({speed.flag}) measured {speed.speedup:.1f}x as fast as fp32's; --precision fp32 for "
+                         "bitwise-reproducible fp32")
         else:
             chosen["precision"] = "fp32"
-            why = "no bf16 matrix units on this CPU" if long_cpu else (
-                f"a run under {LONG_RUN_STEPS} steps" if cfg.total_steps < LONG_RUN_STEPS else f"--device {cfg.device}")
+            if not long_cpu:
+                why = (f"a run under {LONG_RUN_STEPS} steps" if cfg.total_steps < LONG_RUN_STEPS
+                       else f"--device {cfg.device}")
+            elif speed is None:
+                why = "no bf16 arithmetic on this CPU"
+            else:
+                why = (f"this CPU's bf16 products ({speed.flag}) measured {speed.speedup:.1f}x as fast as fp32's, "
+                       f"under the {MIN_BF16_SPEEDUP:g}x that bf16-mixed needs to pay for its casts")
             notes.append(f"precision fp32: {why}")
     if cfg.workers is None:
         n = min(len(cfg.seeds), cores or cpu_cores()) if long_cpu else 1
