@@ -42,7 +42,7 @@ import numpy as np
 
 from mdcsan.evaluate import Evaluator, policies_act, summarize
 from mdcsan.popsan import import_popsan
-from mdcsan.runs import EVAL_FIELDS, CsvLog, load_policy, versions, write_json
+from mdcsan.runs import EVAL_FIELDS, CsvLog, load_policy, typed_command, versions, write_json
 
 EPOCH_STEPS = 10_000
 MODEL = re.compile(r"model(\d+)_e(\d+)\.pt")
@@ -91,7 +91,7 @@ def train(repo: Path, env_id: str, seed: int, coding: str, epochs: int, out: Pat
     commit = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
     work = out / "popsan"
     work.mkdir(parents=True, exist_ok=True)
-    write_json(out / "config.json", reference_record(env_id, seed, coding, epochs, commit.strip()))
+    write_json(out / "config.json", reference_record(env_id, seed, coding, epochs, commit.strip(), out))
     kwargs = dict(hidden_sizes=[256, 256], encoder_pop_dim=10, decoder_pop_dim=10, mean_range=(-3, 3),
                   std=math.sqrt(0.15), spike_ts=5, device=torch.device("cpu"), use_poisson=coding == "poi")
     os.chdir(work)
@@ -101,13 +101,14 @@ def train(repo: Path, env_id: str, seed: int, coding: str, epochs: int, out: Pat
                   tb_comment=f"{env_id}-{coding}", model_idx=seed, use_cuda=False, save_freq=1)
 
 
-def reference_record(env_id: str, seed: int, coding: str, epochs: int, commit: str) -> dict:
-    """config.json of a reference run: enough for `mdcsan report` (env, actor, seeds, start steps)."""
+def reference_record(env_id: str, seed: int, coding: str, epochs: int, commit: str, out: Path) -> dict:
+    """config.json of the reference run in ``out``: enough for `mdcsan report` (env, actor, seeds,
+    start steps), and the command as typed in the runs folder (`mdcsan.runs.typed_command`)."""
     return {"env": env_id, "actor": "popsan-ref", "seeds": [seed], "total_steps": epochs * EPOCH_STEPS,
             "eval_every": EPOCH_STEPS, "eval_episodes": 10, "start_steps": 10_000, "coding": coding,
             "actor_options": {"coding": f"pop-{coding}"},  # tells the two encoders apart in `mdcsan report`
             "implementation": "combra-lab/pop-spiking-deep-rl popsan_td3/td3_cuda_norm.py", "popsan_commit": commit,
-            "versions": versions(), "command": sys.argv}
+            "versions": versions(), "command": typed_command(sys.argv, out)}
 
 
 def evaluate(run: Path, episodes: int) -> None:

@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 import mdcsan
 from mdcsan.cli import main
 from mdcsan.envs import make_env
+from mdcsan.runs import typed_command
 
 SHORT = ["--total-steps", "240", "--eval-every", "120", "--eval-episodes", "2", "--start-steps", "80",
          "--batch-size", "32", "--buffer-size", "2000", "--log-every", "60", "--no-progress"]
@@ -102,13 +104,18 @@ def test_existing_folder_needs_resume_or_force(tmp_path, capsys):
 
 
 def test_resume_extends_a_finished_run_and_keeps_the_command_that_started_it(tmp_path, monkeypatch):
-    """config.json keeps the command that made the run and adds each resuming command after it."""
+    """config.json keeps the command that made the run and adds each resuming command after it,
+    each as typed in the runs folder (the run folder by its name there)."""
     run_dir = tmp_path / "r"
+
+    def typed(command):
+        return ["mdcsan", *("r" if arg == str(run_dir) else arg for arg in command)]
+
     first = ["train", "--run-dir", str(run_dir), *SHORT, "--env", "Pendulum-v1", "--actor", "dan"]
     monkeypatch.setattr(sys, "argv", ["mdcsan", *first])
     assert main(first) == 0
     record = json.loads((run_dir / "config.json").read_text())
-    assert (record["command"], record["resume_commands"]) == (["mdcsan", *first], [])
+    assert (record["command"], record["resume_commands"]) == (typed(first), [])
     later = [["train", "--resume", str(run_dir), "--total-steps", str(n), "--no-progress"] for n in (360, 480)]
     for command in later:
         monkeypatch.setattr(sys, "argv", ["mdcsan", *command])
@@ -116,8 +123,30 @@ def test_resume_extends_a_finished_run_and_keeps_the_command_that_started_it(tmp
     steps = [r["step"] for r in rows(run_dir / "evaluations.csv")]
     assert steps == ["120", "240", "360", "480"]
     record = json.loads((run_dir / "config.json").read_text())
-    assert record["command"] == ["mdcsan", *first]
-    assert record["resume_commands"] == [["mdcsan", *c] for c in later]
+    assert record["command"] == typed(first)
+    assert record["resume_commands"] == [typed(c) for c in later]
+
+
+def test_the_recorded_command_holds_no_path_of_the_machine(tmp_path, monkeypatch):
+    """A command is recorded as typed in the runs folder: the program as ``mdcsan`` however it was
+    started, the run folder by its name there, whether given absolute or from another folder."""
+    runs = tmp_path / "runs"
+    run_dir = runs / "hopper"
+    run_dir.mkdir(parents=True)
+    (runs / "theta.json").write_text("{}")
+    (tmp_path / "elsewhere.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)
+    venv_script = str(tmp_path / "venv" / "bin" / "mdcsan")
+    module_file = str(Path(mdcsan.__file__).parent / "cli.py")
+    for program in (venv_script, module_file, "mdcsan"):
+        argv = [program, "train", "--run-dir", "runs/hopper", "--seeds", "0", "--dn-theta=runs/theta.json",
+                "--env", "hopper"]
+        assert typed_command(argv, run_dir) == ["mdcsan", "train", "--run-dir", "hopper", "--seeds", "0",
+                                                "--dn-theta=theta.json", "--env", "hopper"]
+    outside = str(tmp_path / "elsewhere.json")
+    assert typed_command(["/usr/bin/python3", "--resume", str(run_dir), outside, str(runs)], run_dir) == \
+        ["python3", "--resume", "hopper", outside, "."]
+    assert typed_command(["benchmarks/learning.py", "x"], run_dir) == ["benchmarks/learning.py", "x"]
 
 
 def test_help_and_bad_input_from_the_shell(tmp_path):

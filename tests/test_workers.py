@@ -149,8 +149,10 @@ def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_pat
     monkeypatch.setattr(sys, "argv", ["mdcsan", *resume])
     assert main(resume) == 0
     record = json.loads((run / "config.json").read_text())
-    # the refused resume left no trace; the one that ran follows the command that started the run
-    assert (record["command"], record["resume_commands"]) == (["mdcsan", *first], [["mdcsan", *resume]])
+    # the refused resume left no trace; the one that ran follows the command that started the run,
+    # each as typed in the runs folder
+    typed = [["mdcsan", *("resumed" if arg == str(run) else arg for arg in c)] for c in (first, resume)]
+    assert (record["command"], record["resume_commands"]) == (typed[0], [typed[1]])
     assert main(["train", *flags, "--total-steps", "200", "--run-dir", str(straight)]) == 0
     for name in ("evaluations.csv", "progress.csv"):
         assert rows(run / name) == rows(straight / name)

@@ -3,7 +3,8 @@
 Layout of a run folder::
 
     config.json          every setting, the task's sizes, package versions, the command that
-                         started the run and each one that resumed it
+                         started the run and each one that resumed it, as typed in the runs
+                         folder (:func:`typed_command`)
     evaluations.csv      seed,step,return_mean,return_std,length_mean,wall_s
     firing_rates.csv     seed,step,layer,rate   (spiking actors, measured on evaluation episodes)
     progress.csv         training losses, mean Q, steps per second, output firing rate
@@ -28,6 +29,7 @@ import json
 import os
 import platform
 import re
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,47 @@ def versions() -> dict[str, str]:
 
     return {"python": platform.python_version(), "mdcsan": __version__, "torch": torch.__version__,
             "numpy": np.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+
+
+def typed_command(argv: Sequence[str], run_dir: Path) -> list[str]:
+    """``argv``, a command that made or resumed the run in ``run_dir``, as a user types it in the
+    runs folder (the folder holding ``run_dir``), for the run's ``config.json``: no path of the
+    machine that trained it. The mdcsan program (its console script, or the module file of
+    ``python -m mdcsan.cli``) becomes ``mdcsan`` and another program given by an absolute path its
+    file name; an argument (``PATH`` or ``--flag=PATH``, read against the working directory) that
+    names the runs folder or something in it that exists, the run folder first of all, becomes
+    relative to the runs folder (``.`` for the runs folder itself). Other arguments stay as given."""
+    runs = Path(run_dir).resolve().parent
+
+    def relative(token: str) -> str:
+        flag, eq, value = token.partition("=") if token.startswith("--") else ("", "", token)
+        if not value or (value.startswith("-") and not eq):
+            return token
+        path = Path(value).resolve()
+        if (path != runs and runs not in path.parents) or not path.exists():
+            return token
+        return flag + eq + os.path.relpath(path, runs)
+
+    if not argv:
+        return []
+    program = Path(argv[0])
+    if program.name == "mdcsan" or program.resolve().parent == Path(__file__).resolve().parent:
+        name = "mdcsan"
+    else:
+        name = program.name if program.is_absolute() else argv[0]
+    return [name, *(relative(t) for t in argv[1:])]
+
+
+def portable_commands(record: dict[str, list[Any]], run_dir: Path) -> dict[str, list[Any]]:
+    """The commands of :func:`~mdcsan.config.command_record` (``command``, ``resume_commands``)
+    with this process's own, ``sys.argv``, as :func:`typed_command` writes it; the commands of
+    earlier processes, read from the run's config.json, stay as they were recorded."""
+    mine = typed_command(sys.argv, run_dir)
+
+    def own(command: list[Any]) -> list[Any]:
+        return mine if command == sys.argv else command
+
+    return {"command": own(record["command"]), "resume_commands": [own(c) for c in record["resume_commands"]]}
 
 
 def fsync_dir(path: Path) -> None:
