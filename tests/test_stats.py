@@ -8,11 +8,18 @@ import pytest
 from mdcsan.analysis.stats import (
     final_returns,
     group_columns,
+    improvement_ci,
     iqm,
     iqm_bootstrap_ci,
     max_of_seed_average,
+    pooled_iqm,
+    pooled_iqm_ci,
+    probability_of_improvement,
+    score_profile,
+    score_profile_ci,
     seed_average,
     smooth,
+    stratified_bootstrap_ci,
 )
 
 # Three seeds with different evaluation steps and a missing value:
@@ -128,12 +135,74 @@ def test_group_columns_keeps_record_order():
 
 
 def test_smooth_centred_with_shrinking_ends():
+    """Near an end the window keeps only the points it has on both sides alike: an end point is its
+    own average, the next one averages one neighbour each side."""
     y = [1.0, 2.0, 3.0, 4.0, 5.0]
     np.testing.assert_allclose(smooth(y, 1), y)
-    np.testing.assert_allclose(smooth(y, 3), [1.5, 2.0, 3.0, 4.0, 4.5])
+    np.testing.assert_allclose(smooth(y, 3), [1.0, 2.0, 3.0, 4.0, 5.0])
     np.testing.assert_allclose(smooth(y, 2), [1.5, 2.5, 3.5, 4.5, 5.0])
-    np.testing.assert_allclose(smooth(y, 100), [3.0] * 5)
+    np.testing.assert_allclose(smooth([2.0, 8.0, 5.0, 3.0, 1.0, 7.0], 5),
+                               [2.0, 5.0, 19 / 5, 24 / 5, 11 / 3, 7.0])
+    # a learning curve whose first evaluation (the random policy standing still) is far above the
+    # next: the window at the first point does not pull it down
+    np.testing.assert_allclose(smooth([937.0, 25.0, 51.0, 84.0, 113.0], 5)[:2], [937.0, (937 + 25 + 51) / 3])
     np.testing.assert_allclose(smooth([1.0, math.nan, 3.0], 3), [1.0, 2.0, 3.0])
     assert math.isnan(smooth([math.nan, math.nan], 1)[0])
     with pytest.raises(ValueError):
         smooth(y, 0)
+
+
+def test_probability_of_improvement_counts_pairs_and_half_ties():
+    # pairs of x = 1, 2, 3 with y = 2, 2: 1 loses both, 2 ties both (1/2 each), 3 wins both -> 3/6
+    assert probability_of_improvement([1.0, 2.0, 3.0], [2.0, 2.0]) == 0.5
+    assert probability_of_improvement([5.0, 6.0], [1.0, math.nan]) == 1.0
+    assert probability_of_improvement([1.0], [5.0, 6.0]) == 0.0
+    assert math.isnan(probability_of_improvement([], [1.0]))
+    # the Mann-Whitney U statistic over the number of pairs
+    from scipy.stats import mannwhitneyu
+
+    x, y = np.random.default_rng(0).normal(size=7), np.random.default_rng(1).normal(size=5)
+    assert probability_of_improvement(x, y) == pytest.approx(mannwhitneyu(x, y).statistic / 35)
+
+
+def test_improvement_interval_by_hand():
+    # x resamples to (1, 1), (1, 3), (3, 3) and y to (2, 2), (2, 4), (4, 4): P(X > Y) runs from 0
+    # (x = 1, 1) to 1 (x = 3, 3 against y = 2, 2), each with probability 1/16 > 2.5%
+    assert improvement_ci([1.0, 3.0], [2.0, 4.0], n_boot=5000) == (0.0, 1.0)
+    # one run of y is never resampled: x = 1, 1 gives 0, x = 3, 3 gives 1, each with probability 1/4
+    assert improvement_ci([1.0, 3.0], [2.0], n_boot=5000) == (0.0, 1.0)
+    assert improvement_ci([4.0], [2.0]) == (1.0, 1.0)
+    assert all(math.isnan(v) for v in improvement_ci([], [2.0, 3.0]))
+
+
+def test_the_pooled_iqm_resamples_each_task_on_its_own():
+    """Tasks A = (0, 10) and B = (4, 6): four pooled values, one cut from each end. Resampled within
+    each task, the lowest IQM is that of A = (0, 0), B = (4, 4), i.e. mean(0, 4) = 2, and the highest
+    that of A = (10, 10), B = (6, 6), i.e. 8, each with probability 1/16; resampling the four values
+    together would reach 0 and 10."""
+    assert pooled_iqm([[0.0, 10.0], [4.0, 6.0]]) == 5.0
+    assert pooled_iqm_ci([[0.0, 10.0], [4.0, 6.0]], n_boot=5000, seed=1) == (2.0, 8.0)
+    assert iqm_bootstrap_ci([0.0, 10.0, 4.0, 6.0], n_boot=5000, seed=1) == (0.0, 10.0)
+    low, high = pooled_iqm_ci([[0.0, 10.0], [4.0, 6.0]], n_boot=5000, confidence=0.5, seed=1)
+    assert 2.0 <= low < 5.0 < high <= 8.0
+
+
+def test_score_profile_and_its_band_by_hand():
+    # task A scores 0.5 and 1.5, task B 1.0 and 2.0: above 1.0 are 1 of A's 2 and 1 of B's 2 (1.0 is
+    # not above itself), above 1.5 none of A's and 1 of B's
+    samples = [[0.5, 1.5], [1.0, 2.0]]
+    np.testing.assert_allclose(score_profile(samples, [0.0, 1.0, 1.5, 2.0]), [1.0, 0.5, 0.25, 0.0])
+    low, high = score_profile_ci(samples, [0.0, 1.0, 1.5], n_boot=5000)
+    # above 1.0: A resampled to (0.5, 0.5) and B to (1.0, 1.0) give 0, A (1.5, 1.5) and B (2.0, 2.0) give 1
+    np.testing.assert_allclose(low, [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(high, [1.0, 1.0, 0.5])
+
+
+def test_stratified_bootstrap_is_deterministic_and_checks_its_arguments():
+    samples = [np.random.default_rng(2).normal(size=6), np.random.default_rng(3).normal(size=4)]
+    assert pooled_iqm_ci(samples, n_boot=500, seed=7) == pooled_iqm_ci(samples, n_boot=500, seed=7)
+    assert pooled_iqm_ci(samples, n_boot=500, seed=7) != pooled_iqm_ci(samples, n_boot=500, seed=8)
+    with pytest.raises(ValueError):
+        stratified_bootstrap_ci(samples, np.mean, n_boot=0)
+    with pytest.raises(ValueError):
+        stratified_bootstrap_ci(samples, np.mean, confidence=0.0)

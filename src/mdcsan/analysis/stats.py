@@ -1,6 +1,9 @@
 """Statistics of evaluation returns over seeds: the paper's Table 1 number, the interquartile mean
-(IQM) with a bootstrap confidence interval (Agarwal et al. 2021, "Deep RL at the edge of the
-statistical precipice", the ``rliable`` library), final returns and curve smoothing.
+(IQM) with a bootstrap confidence interval, final returns and curve smoothing; and the statistics
+of Agarwal et al. (NeurIPS 2021, "Deep Reinforcement Learning at the Edge of the Statistical
+Precipice", the ``rliable`` library) for few runs: the probability of improvement P(X > Y), the
+IQM of scores pooled over tasks and the performance profile, each with a stratified bootstrap
+interval (:func:`stratified_bootstrap_ci`, ``scipy.stats.bootstrap``).
 
 Data are in long format, one value per (seed, evaluation step), as in a run's ``evaluations.csv``.
 Conventions shared by every function here:
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.stats import bootstrap
 
 #: Fraction cut from each end by the interquartile mean.
 IQM_CUT = 0.25
@@ -181,9 +185,12 @@ def max_of_seed_average(
 def smooth(y: ArrayLike, window: int) -> np.ndarray:
     """Centred moving average over ``window`` consecutive points, same length as ``y``.
 
-    The window holds ``(window - 1) // 2`` points before and ``window // 2`` after each point and
-    shrinks at the ends (each output is the mean of the points that exist). NaN points are ignored
-    inside a window; a window with no finite point gives NaN. ``window=1`` returns a copy.
+    The window holds ``(window - 1) // 2`` points before and ``window // 2`` after each point.
+    Near the ends it uses only the points it has and stays centred: where one side lacks points,
+    the other side gives up as many, so the first and last points are their own average (a
+    window cut on one side only would pull an end point towards its neighbours, the first
+    evaluation of a learning curve towards the later ones). NaN points are ignored inside a
+    window; a window with no finite point gives NaN. ``window=1`` returns a copy.
     """
     if window < 1:
         raise ValueError(f"window must be at least 1, got {window}")
@@ -194,10 +201,120 @@ def smooth(y: ArrayLike, window: int) -> np.ndarray:
     sums = np.concatenate([[0.0], np.cumsum(np.where(finite, y, 0.0))])
     counts = np.concatenate([[0], np.cumsum(finite)])
     idx = np.arange(y.size)
-    lo = np.clip(idx - (window - 1) // 2, 0, y.size)
-    hi = np.clip(idx + window // 2 + 1, 0, y.size)
+    before, after = (window - 1) // 2, window // 2
+    # the points the window lacks on the side with fewer, given up on both sides
+    cut = np.maximum(0, np.maximum(before - idx, after - (y.size - 1 - idx)))
+    lo = idx - np.maximum(before - cut, 0)
+    hi = idx + np.maximum(after - cut, 0) + 1
     n = counts[hi] - counts[lo]
     return np.where(n > 0, (sums[hi] - sums[lo]) / np.maximum(n, 1), np.nan)
+
+
+def probability_of_improvement(x: ArrayLike, y: ArrayLike) -> float:
+    """P(X > Y) of Agarwal et al. (2021, Sec. 4.3; ``rliable``'s ``probability_of_improvement``):
+    the probability that a run of X, drawn at random, scores above a run of Y drawn at random, a
+    tie counting one half, over every pair of one value of ``x`` and one of ``y`` (the
+    Mann-Whitney U statistic divided by the number of pairs). NaN dropped; NaN with no pair."""
+    a, b = _finite(x), _finite(y)
+    if a.size == 0 or b.size == 0:
+        return float("nan")
+    return float(_improvement(a, b))
+
+
+def pooled_iqm(samples: Sequence[ArrayLike]) -> float:
+    """The IQM (:func:`iqm`) of the values of all ``samples`` pooled, e.g. the normalised scores of
+    every run on every task (Agarwal et al. 2021, Sec. 4.2, aggregate IQM)."""
+    values = [_finite(s) for s in samples]
+    return iqm(np.concatenate(values)) if values else float("nan")
+
+
+def score_profile(samples: Sequence[ArrayLike], taus: ArrayLike) -> np.ndarray:
+    """The performance profile of Agarwal et al. (2021, Sec. 4.1, score distribution): for each
+    threshold of ``taus`` ``[T]``, the fraction of runs scoring above it, averaged over the
+    ``samples`` (one per task, so that every task counts alike). Returns ``[T]``; NaN dropped."""
+    values = [_finite(s) for s in samples]
+    return _profile(values, np.asarray(taus, dtype=np.float64))
+
+
+def stratified_bootstrap_ci(
+    samples: Sequence[ArrayLike], statistic: Any, n_boot: int = 10_000, confidence: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile-bootstrap interval of ``statistic(*samples)`` with ``scipy.stats.bootstrap``, each
+    sample resampled with replacement on its own (the strata of Agarwal et al.'s stratified
+    bootstrap: the runs of each task, or of each of two configurations), ``n_boot`` times with
+    ``numpy.random.default_rng(seed)``.
+
+    ``statistic`` takes one array per sample, its values along the last axis, and returns the
+    statistic over the leading axes (vectorised, as ``scipy.stats.bootstrap`` calls it). NaN values
+    are dropped first; a sample left with one value is not resampled (every resample would be that
+    value); a sample left with none gives ``(nan, nan)``.
+    """
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be at least 1, got {n_boot}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie strictly between 0 and 1, got {confidence}")
+    arrays = [_finite(s) for s in samples]
+    if not arrays or any(a.size == 0 for a in arrays):
+        return float("nan"), float("nan")
+    free = [i for i, a in enumerate(arrays) if a.size > 1]
+    if not free:
+        value = float(statistic(*arrays))
+        return value, value
+
+    def resampled(*drawn: np.ndarray, axis: int = -1) -> np.ndarray:
+        full = list(arrays)
+        for i, d in zip(free, drawn, strict=True):
+            full[i] = np.moveaxis(d, axis, -1)
+        lead = np.broadcast_shapes(*(a.shape[:-1] for a in full))
+        return statistic(*(np.broadcast_to(a, (*lead, a.shape[-1])) for a in full))
+
+    result = bootstrap([arrays[i] for i in free], resampled, n_resamples=n_boot, confidence_level=confidence,
+                       method="percentile", vectorized=True, random_state=np.random.default_rng(seed))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def improvement_ci(x: ArrayLike, y: ArrayLike, n_boot: int = 10_000, confidence: float = 0.95,
+                   seed: int = 0) -> tuple[float, float]:
+    """The interval of :func:`probability_of_improvement`: the runs of X and those of Y resampled
+    apart (:func:`stratified_bootstrap_ci`)."""
+    return stratified_bootstrap_ci([x, y], _improvement, n_boot, confidence, seed)
+
+
+def pooled_iqm_ci(samples: Sequence[ArrayLike], n_boot: int = 10_000, confidence: float = 0.95,
+                  seed: int = 0) -> tuple[float, float]:
+    """The interval of :func:`pooled_iqm`, each sample (task) resampled on its own."""
+    return stratified_bootstrap_ci(samples, _pooled_trim_mean, n_boot, confidence, seed)
+
+
+def score_profile_ci(samples: Sequence[ArrayLike], taus: ArrayLike, n_boot: int = 10_000,
+                     confidence: float = 0.95, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The pointwise interval of :func:`score_profile` at each threshold, ``(low [T], high [T])``,
+    each sample (task) resampled on its own; every threshold is drawn from the same resamples (the
+    same ``seed``), so the band is one bootstrap's."""
+    bounds = [stratified_bootstrap_ci(samples, lambda *a, t=t: _profile(list(a), np.array([t]))[..., 0],
+                                      n_boot, confidence, seed)
+              for t in np.asarray(taus, dtype=np.float64).ravel()]
+    return np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """P(X > Y) over the last axes of ``x`` ``[..., n]`` and ``y`` ``[..., m]``: ``[...]``."""
+    above = x[..., :, None] > y[..., None, :]
+    tied = x[..., :, None] == y[..., None, :]
+    return (above + 0.5 * tied).mean(axis=(-2, -1))
+
+
+def _pooled_trim_mean(*samples: np.ndarray) -> np.ndarray:
+    """The IQM over the last axis of the samples ``[..., n_k]`` concatenated: ``[...]``."""
+    pooled = np.concatenate(samples, axis=-1)
+    lead = pooled.shape[:-1]
+    return _trim_mean(pooled.reshape(-1, pooled.shape[-1])).reshape(lead)
+
+
+def _profile(samples: list[np.ndarray], taus: np.ndarray) -> np.ndarray:
+    """The fraction of each sample's values ``[..., n_k]`` above each of ``taus`` ``[T]``, averaged
+    over the samples: ``[..., T]``."""
+    return np.mean([(s[..., None, :] > taus[:, None]).mean(axis=-1) for s in samples], axis=0)
 
 
 def _trim_mean(x: np.ndarray) -> np.ndarray:
