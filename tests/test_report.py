@@ -360,3 +360,91 @@ def test_firing_rates_over_training_pool_the_seeds_of_a_configuration(tmp_path):
         assert {int(r["step"]) for r in csv.DictReader(f)} == {10000}
     assert make_report([dan], tmp_path / "out2")["rates"] == {}
     assert not (tmp_path / "out2" / "rates_Hopper-v5.csv").exists()
+
+
+def test_the_probability_of_improvement_of_each_ordering(tmp_path):
+    """P(higher > lower) over the seeds' final returns, with the MuJoCo versions of each side.
+    Hopper: mdc-san 300, 500, 700 against dan 400, 600: 3 of the 6 pairs above -> 0.50; Walker2d:
+    mdc-san 100, 200 against dan 150, 300: 1 of 4 -> 0.25."""
+    runs = [write_run(tmp_path / "h-mdc", "Hopper-v5", "mdc-san", [0, 1, 2],
+                      [(0, 10000, "300"), (1, 10000, "500"), (2, 10000, "700")]),
+            write_run(tmp_path / "h-dan", "Hopper-v5", "dan", [0, 1], [(0, 10000, "400"), (1, 10000, "600")]),
+            write_run(tmp_path / "w-mdc", "Walker2d-v5", "mdc-san", [0, 1], [(0, 10000, "100"), (1, 10000, "200")]),
+            write_run(tmp_path / "w-dan", "Walker2d-v5", "dan", [0, 1], [(0, 10000, "150"), (1, 10000, "300")])]
+    for run, version in zip(runs[:2], ("4.1.0", "4.2.0"), strict=True):
+        config = json.loads((run / "config.json").read_text())
+        (run / "config.json").write_text(json.dumps({**config, "versions": {"mujoco": version}}))
+    written = make_report(runs, tmp_path / "out")
+    section = written["table_md"].read_text().split("## Probability of improvement")[1].split("## Across")[0]
+    assert "| Fig. 3, Table 1 | Hopper-v5 | mdc-san, 3 seeds | dan, 2 seeds | 0.50 [" in section
+    assert "| 4.1.0; 4.2.0 |" in section
+    # mdc-san resampled to 200, 200 and dan to 150, 150: 1
+    assert "| Fig. 3, Table 1 | Walker2d-v5 | mdc-san | dan | 0.25 [0.00, 1.00] | –; – |" in section
+    with written["improvement"].open(newline="") as f:
+        rows = {r["task"]: r for r in csv.DictReader(f)}
+    assert float(rows["Hopper-v5"]["p_improvement"]) == 0.5
+    low, high = float(rows["Hopper-v5"]["p_ci_low"]), float(rows["Hopper-v5"]["p_ci_high"])
+    assert 0.0 <= low < 0.5 < high <= 1.0
+    assert (rows["Hopper-v5"]["higher_mujoco"], rows["Hopper-v5"]["lower_mujoco"]) == ("4.1.0", "4.2.0")
+
+
+def test_final_returns_normalised_by_dans_across_tasks(tmp_path):
+    """Each seed's final return over dan's final IQM on its task (Hopper 500, Walker2d 225), pooled
+    over the tasks: mdc-san 0.6, 1.0, 1.4 and 0.44, 0.89 -> IQM mean(0.6, 0.89, 1.0) = 0.83; runs
+    above 1: a third on Hopper, none on Walker2d -> 0.17. dan: 0.8, 1.2, 0.67, 1.33 -> IQM 1.0,
+    half above 1. pop-dan (its record predates --pop-output: linear units), on Hopper alone, is
+    left out."""
+    runs = [write_run(tmp_path / "h-mdc", "Hopper-v5", "mdc-san", [0, 1, 2],
+                      [(0, 10000, "300"), (1, 10000, "500"), (2, 10000, "700")]),
+            write_run(tmp_path / "h-dan", "Hopper-v5", "dan", [0, 1], [(0, 10000, "400"), (1, 10000, "600")]),
+            write_run(tmp_path / "h-pop", "Hopper-v5", "pop-dan", [0], [(0, 10000, "50")]),
+            write_run(tmp_path / "w-mdc", "Walker2d-v5", "mdc-san", [0, 1], [(0, 10000, "100"), (1, 10000, "200")]),
+            write_run(tmp_path / "w-dan", "Walker2d-v5", "dan", [0, 1], [(0, 10000, "150"), (1, 10000, "300")])]
+    written = make_report(runs, tmp_path / "out")
+    section = written["table_md"].read_text().split("## Across tasks")[1]
+    assert "Hopper-v5 500.0, Walker2d-v5 225.0" in section
+    assert "left out: pop-dan (pop_output=linear) on Hopper-v5." in section
+    assert "| dan | 2 | 4 | 1.00 [" in section and "| 0.50 [" in section
+    assert "| mdc-san | 2 | 5 | 0.83 [" in section and "| 0.17 [" in section
+    aggregate_csv, profiles_csv, figure = written["aggregate"]
+    with aggregate_csv.open(newline="") as f:
+        rows = {r["configuration"]: r for r in csv.DictReader(f)}
+    assert set(rows) == {"dan", "mdc-san"}
+    assert float(rows["mdc-san"]["normalised_iqm"]) == pytest.approx((0.6 + 200 / 225 + 1.0) / 3)
+    assert float(rows["mdc-san"]["normalised_ci_low"]) <= float(rows["mdc-san"]["normalised_iqm"]) \
+        <= float(rows["mdc-san"]["normalised_ci_high"])
+    with profiles_csv.open(newline="") as f:
+        profile = [r for r in csv.DictReader(f) if r["configuration"] == "mdc-san"]
+    # from 0 to the largest score, 1.4; at 0 every run is above
+    assert float(profile[0]["tau"]) == 0.0 and float(profile[-1]["tau"]) == pytest.approx(1.4)
+    assert float(profile[0]["fraction"]) == 1.0 and float(profile[-1]["fraction"]) == 0.0
+    assert figure.read_bytes().startswith(PNG_MAGIC)
+    # one task with dan is no aggregate
+    alone = make_report(runs[:3], tmp_path / "one")
+    assert alone["aggregate"] == [] and "## Across tasks" not in alone["table_md"].read_text()
+    assert not (tmp_path / "one" / "profiles.png").exists()
+
+
+def test_curves_put_fig3s_actors_in_one_panel_and_the_rest_in_others():
+    labels = ["dan", "pop-dan", "pop-dan (pop_output=linear)", "mdc-san", "mdc-san (neuron=lif)",
+              "lif-san (coding=pop-det)", "ilc-san", "sb3-td3"]
+    assert report.curve_panels(labels) == [
+        ("Fig. 3's actors", ["dan", "pop-dan", "mdc-san"]),
+        ("pop-dan: other settings", ["pop-dan (pop_output=linear)"]),
+        ("mdc-san: other settings", ["mdc-san (neuron=lif)"]),
+        ("other actors", ["lif-san (coding=pop-det)", "ilc-san", "sb3-td3"])]
+    assert report.curve_panels(["dan", "mdc-san"]) == [("Fig. 3's actors", ["dan", "mdc-san"])]
+    assert report.curve_panels(["dan (obs_norm=clip)", "sb3-td3"]) == [
+        ("dan: other settings", ["dan (obs_norm=clip)"]), ("other actors", ["sb3-td3"])]
+
+
+def test_an_energy_file_is_named_by_its_configuration_without_a_stray_underscore(tmp_path):
+    run = write_run(tmp_path / "lif", "Hopper-v5", "mdc-san", [0], [(0, 10000, "100")], {"neuron": "lif"})
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "obs_dim": 2, "act_dim": 1}))
+    with (run / "firing_rates.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([("seed", "step", "layer", "rate"), (0, 10000, "hidden1", 0.1),
+                                  (0, 10000, "hidden2", 0.1)])
+    written = make_report([run], tmp_path / "out")
+    assert [p.name for p in written["energy"]] == ["energy_Hopper-v5_mdc-san_neuron_lif.csv",
+                                                  "energy_Hopper-v5_mdc-san_neuron_lif.png"]

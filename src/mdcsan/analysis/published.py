@@ -103,6 +103,8 @@ class Ordering:
 
 #: Fig. 6's claim, whose two configurations ``mdcsan report`` also plots alone.
 FIG6_CLAIM = "Fig. 6, DN above LIF (C_pop)"
+#: What that figure compares, its title: the comparison, not the claim's verdict.
+FIG6_COMPARISON = "Fig. 6, MDC-SAN (C_pop) with dynamic against LIF neurons"
 
 #: MDC-SAN as the paper trains it: population coding (C_pop) and dynamic neurons with theta*.
 MDC_SAN = Side("mdc-san", {"coding": "pop", "neuron": "dn"})
@@ -184,15 +186,16 @@ def orderings(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     each pair of configurations the claim compares (:meth:`Ordering.pairs`) that were trained with
     the same conventions (the rows' ``conventions``) and evaluated last at the same step
     (``final_step_max``), so that only the actor differs. Each with :func:`ordering_verdict`'s keys
-    and ``task``, ``higher``, ``lower`` (configuration labels), ``claim`` (where the paper makes it)."""
+    and ``task``, ``higher``, ``lower`` (configuration labels), ``claim`` (where the paper makes it)
+    and ``rule`` (the index of the claim's :class:`Ordering` in :data:`PAPER_ORDERINGS`)."""
     out = []
     for task in dict.fromkeys(r["task"] for r in rows):
         of_task = [r for r in rows if r["task"] == task]
-        for claim in PAPER_ORDERINGS:
+        for rule, claim in enumerate(PAPER_ORDERINGS):
             for hi in of_task:
                 for lo in (r for r in of_task if claim.pairs(hi, r) and _comparable(r, hi)):
                     out.append({"task": task, "higher": hi["configuration"], "lower": lo["configuration"],
-                                "claim": claim.claim, **ordering_verdict(hi, lo)})
+                                "claim": claim.claim, "rule": rule, **ordering_verdict(hi, lo)})
     return out
 
 

@@ -10,8 +10,10 @@ step average the seeds evaluated at that step; NaN returns are dropped; the tabl
 maximum of the raw (unsmoothed) seed average; the final return of a seed is its return at its last
 evaluation, summarised by the IQM over seeds with a 95% percentile-bootstrap interval.
 Below Table 1, ``table.md`` sets our rows beside the published tables (the paper's Table 1 and an
-independent re-run, :mod:`mdcsan.analysis.published`) and checks the paper's orderings (MDC-SAN
-above Pop-DAN above DAN, DN above LIF) task by task on the rows present.
+independent re-run, :mod:`mdcsan.analysis.published`), checks the paper's orderings (MDC-SAN
+above Pop-DAN above DAN, DN above LIF) task by task on the rows present, and gives Agarwal et
+al.'s statistics (:mod:`mdcsan.analysis.aggregate`): each ordering's probability of improvement,
+and across tasks the IQM of the final returns normalised by DAN's, with performance profiles.
 ``until`` (``--until``) keeps only the evaluations at steps up to it, so that runs of different
 lengths compare at one budget (the first 100k steps of a 300k run beside 100k runs): every number,
 the energy table's firing rates included, is then what a run stopped at that step would give.
@@ -27,6 +29,7 @@ import dataclasses
 import json
 import math
 import re
+import textwrap
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +43,7 @@ from matplotlib.ticker import FuncFormatter
 from ..actors import ACTORS, default_options, recorded_options
 from ..config import TrainConfig, read_record, with_protocol
 from ..errors import UserError
-from . import energy, published
+from . import aggregate, energy, published
 from .stats import (
     final_returns,
     iqm,
@@ -70,6 +73,10 @@ TABLE_COLUMNS = (
     "final_step_min", "final_step_max", "runs",
 )
 
+#: The configurations of the paper's Fig. 3 (its three actors as it trains them): the first panel
+#: of a task's curves; the panels after it draw them again, dashed, for reference.
+FIG3_CONFIGURATIONS = ("dan", "pop-dan", "mdc-san")
+
 #: Columns of ``rates_TASK.csv``: each spiking configuration's firing rate per layer (spikes per
 #: neuron and timestep) at each evaluation step, averaged over the seeds evaluated there.
 RATE_COLUMNS = ("task", "configuration", "layer", "step", "rate_mean", "rate_std", "n_seeds")
@@ -80,8 +87,8 @@ class Run:
     """One run folder: its task, configuration label, evaluations (one dict per row, keys
     ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)), the steps of
     its random phase, the training conventions that differ from the defaults (as in the label,
-    e.g. ``"obs_norm=clip"``; empty for none) and every actor option, defaults filled in, as JSON
-    stores them."""
+    e.g. ``"obs_norm=clip"``; empty for none), every actor option, defaults filled in, as JSON
+    stores them, and the MuJoCo version it trained with (empty where the record has none)."""
 
     path: Path
     task: str
@@ -91,6 +98,7 @@ class Run:
     start_steps: int
     conventions: str = ""
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    mujoco: str = ""
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -137,9 +145,11 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     if not isinstance(start_steps, int):
         raise UserError(f"'start_steps' in {config_path} must be a whole number")
     label = configuration_label(config["actor"], {**options, **conventions})
+    versions = config.get("versions")
     return Run(run_dir, config["env"], config["actor"], label, evaluations, start_steps,
                ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)),
-               {**_actor_defaults(config["actor"]), **_plain(options)})
+               {**_actor_defaults(config["actor"]), **_plain(options)},
+               str(versions.get("mujoco", "")) if isinstance(versions, dict) else "")
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
@@ -149,7 +159,10 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     tasks have them), ``table.csv`` (Table 1) and, for each task with both of Fig. 6's
     configurations (MDC-SAN with dynamic and with LIF neurons, C_pop), their curves alone
     (``fig6_TASK.png``) into ``out``; for each task with spiking runs, their firing rates per layer
-    over training (``rates_TASK.csv``, ``rates_TASK.png``).
+    over training (``rates_TASK.csv``, ``rates_TASK.png``). Where the paper's orderings are
+    checked, their probabilities of improvement (``improvement.csv``); where two tasks or more
+    have DAN and another configuration at its budget, the IQM of the final returns normalised by
+    DAN's (``aggregate.csv``) and the performance profiles (``profiles.csv``, ``profiles.png``).
 
     Args:
         run_dirs: run folders; those of the same task and configuration are merged (seeds pooled).
@@ -161,8 +174,9 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
         ``{"figures": {task: path}, "fig6": {task: path}, "rates": {task: figure path}, "table_md": path,
         "table_csv": path,
         "rows": [table row dicts],
-        "energy": [paths]}``; the energy table and figure (``mdcsan energy``) of every spiking run
-        whose evaluations recorded firing rates.
+        "energy": [paths], "improvement": path or None, "aggregate": [paths]}``; the energy table and
+        figure (``mdcsan energy``) of every spiking run whose evaluations recorded firing rates; the
+        aggregate's CSVs and figure, none where fewer than two tasks have DAN and another configuration.
     """
     if smooth < 1:
         raise UserError(f"--smooth must be at least 1 (1 means no smoothing), got {smooth}")
@@ -187,7 +201,8 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     spiking = {key: [r.path for r in runs if _has_firing_rates(r.path)] for key, runs in groups.items()}
     for task in sorted({task for task, _ in groups}):
         task_groups = {label: runs for (t, label), runs in groups.items() if t == task}
-        figures[task] = _plot_task(task, task_groups, colours, smooth, out / f"curves_{_file_safe(task)}.png")
+        figures[task] = _plot_task(task, curve_panels(list(task_groups)), task_groups, colours, smooth,
+                                   out / f"curves_{_file_safe(task)}.png")
         rates = [row for label in task_groups for row in rate_rows(task, label, spiking[task, label], until)]
         if rates:
             stem = out / f"rates_{_file_safe(task)}"
@@ -196,15 +211,29 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
         fig6 = {label for c in published.orderings([r for r in rows if r["task"] == task])
                 if c["claim"] == published.FIG6_CLAIM for label in (c["higher"], c["lower"])}
         if fig6:
-            neuron_figures[task] = _plot_task(f"{task}: {published.FIG6_CLAIM}",
-                                              {label: task_groups[label] for label in task_groups if label in fig6},
-                                              colours, smooth, out / f"fig6_{_file_safe(task)}.png")
+            pair = [label for label in task_groups if label in fig6]
+            neuron_figures[task] = _plot_task(task, [(published.FIG6_COMPARISON, pair)], task_groups, colours,
+                                              smooth, out / f"fig6_{_file_safe(task)}.png")
     table_csv = out / "table.csv"
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
-    table_md.write_text(_markdown(rows))
+    improvement = aggregate.improvement_rows(rows, N_BOOT)
+    agg = aggregate.aggregate(rows)
+    scored = aggregate.aggregate_rows(agg, N_BOOT) if agg is not None else []
+    table_md.write_text(_markdown(rows) + _improvement_markdown(improvement) + _aggregate_markdown(agg, scored))
     written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "rates": rate_figures,
-                               "table_md": table_md, "table_csv": table_csv, "rows": rows}
+                               "table_md": table_md, "table_csv": table_csv, "rows": rows, "improvement": None,
+                               "aggregate": []}
+    if improvement:
+        written["improvement"] = out / "improvement.csv"
+        write_rows(improvement, aggregate.IMPROVEMENT_COLUMNS, written["improvement"])
+    if agg is not None:
+        profile = aggregate.profile_rows(agg, aggregate.profile_taus(agg), N_BOOT)
+        paths = [out / "aggregate.csv", out / "profiles.csv", out / "profiles.png"]
+        write_rows(scored, aggregate.AGGREGATE_COLUMNS, paths[0])
+        write_rows(profile, aggregate.PROFILE_COLUMNS, paths[1])
+        _plot_profiles(agg, profile, colours, paths[2])
+        written["aggregate"] = paths
     written["energy"] = []
     for (task, label), dirs in spiking.items():
         if dirs:
@@ -254,9 +283,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Learning curves per task (mean over seeds with a band of half a standard deviation) and "
         "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
         "95% bootstrap CI), set beside the paper's Table 1 and an independent re-run (both at 1M steps), with the "
-        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task; for spiking "
-        "runs, their firing rates per layer over training and their energy per action. Folders of the same task "
-        "and configuration are merged.",
+        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task, each with its "
+        "probability of improvement, and across tasks the final returns normalised by DAN's (IQM and performance "
+        "profiles; Agarwal et al., NeurIPS 2021); for spiking runs, their firing rates per layer over training and "
+        "their energy per action. Folders of the same task and configuration are merged.",
     )
     parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR",
                         help="run folders written by `mdcsan train`")
@@ -360,38 +390,114 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
         "n_seeds": len(final),
         "final_step_min": min(final_steps, default=None), "final_step_max": max(final_steps, default=None),
         "runs": ";".join(str(r.path) for r in runs), "conventions": runs[0].conventions,
-        "options": dict(runs[0].options),
+        "options": dict(runs[0].options), "final_returns": values,
+        "mujoco": ", ".join(sorted({r.mujoco for r in runs if r.mujoco})) or "–",
     }
 
 
-def _plot_task(task: str, groups: dict[str, list[Run]], colours: dict[str, Any], width: int, path: Path) -> Path:
-    fig = Figure(figsize=(7.0, 4.5), dpi=120)
+def curve_panels(labels: list[str]) -> list[tuple[str, list[str]]]:
+    """A task's curves as panels ``(title, labels)``: Fig. 3's configurations present
+    (:data:`FIG3_CONFIGURATIONS`), then each of their actors' other configurations, then the other
+    actors' together; one panel where there is only one group."""
+    fig3 = [label for label in labels if label in FIG3_CONFIGURATIONS]
+    groups: dict[str, list[str]] = {}
+    for label in labels:
+        if label not in fig3:
+            actor = label.split(" ", 1)[0]
+            groups.setdefault(f"{actor}: other settings" if actor in FIG3_CONFIGURATIONS else "other actors",
+                              []).append(label)
+    panels = ([("Fig. 3's actors", fig3)] if fig3 else []) + sorted(
+        groups.items(), key=lambda kv: (kv[0] == "other actors", _configuration_order(kv[1][0])))
+    return panels
+
+
+def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str, list[Run]],
+               colours: dict[str, Any], width: int, path: Path) -> Path:
+    """One panel per ``(title, labels)`` of ``panels``, sharing their axes; in every panel after a
+    first of Fig. 3's actors, those configurations again as dashed lines without a band. One
+    panel is titled by the task (and its title unless it is Fig. 3's actors), several by theirs."""
+    fig3 = panels[0][1] if panels[0][0] == "Fig. 3's actors" and len(panels) > 1 else []
+    ncols = 1 if len(panels) == 1 else 2
+    nrows = -(-len(panels) // ncols)
+    fig = Figure(figsize=(7.0 * ncols, 4.5 if nrows == 1 else 4.0 * nrows), dpi=120)
+    axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False).ravel()
+    for k, (ax, (title, labels)) in enumerate(zip(axes, panels, strict=False)):
+        for label in labels:
+            _draw_curve(ax, label, groups[label], colours[label], width, band=True)
+        for label in fig3 if k > 0 else []:
+            _draw_curve(ax, label, groups[label], colours[label], width, band=False)
+        if len(panels) > 1:
+            ax.set_title(title, fontsize=10)
+        else:
+            ax.set_title(task if title == "Fig. 3's actors" else f"{task}: {title}")
+        ax.set_xlabel("environment steps")
+        if k % ncols == 0:
+            ax.set_ylabel("evaluation return (mean over episodes)")
+        ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
+        ax.xaxis.set_tick_params(labelbottom=True)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8, frameon=False)
+    for ax in axes[len(panels):]:
+        ax.set_axis_off()
+    if len(panels) > 1:
+        fig.suptitle(task)
+    smoothing = (f"centred moving average over {width} evaluations, fewer near the ends" if width > 1
+                 else "not smoothed")
+    reference = "; dashed: Fig. 3's actors again, for reference" if fig3 else ""
+    _caption(fig, f"Line: mean over the seeds evaluated at each step; band: ±½ std over those seeds{reference}; "
+             f"{smoothing}.", 7.0 * ncols)
+    fig.tight_layout(rect=(0, 0.05 if ncols == 1 else 0.02, 1, 1))
+    fig.savefig(path)
+    return path
+
+
+def _draw_curve(ax: Any, label: str, runs: list[Run], colour: Any, width: int, band: bool) -> None:
+    """One configuration's seed-averaged curve, smoothed; with ``band`` solid with its ±½ std band
+    and the seed count in the legend, else dashed and thin (a reference)."""
+    avg = seed_average(*_columns(runs))
+    if avg.steps.size == 0:
+        return
+    mean = smooth(avg.mean, width)
+    if not band:
+        ax.plot(avg.steps, mean, color=colour, lw=1.0, ls="--", label=label)
+        return
+    half_std = 0.5 * smooth(avg.std, width)
+    n = len(final_returns(*_columns(runs)))
+    ax.plot(avg.steps, mean, color=colour, lw=1.8, label=f"{label}: {n} seed{'s' if n != 1 else ''}")
+    ax.fill_between(avg.steps, mean - half_std, mean + half_std, color=colour, alpha=0.2, lw=0)
+
+
+def _plot_profiles(agg: aggregate.Aggregate, rows: list[dict[str, Any]], colours: dict[str, Any],
+                   path: Path) -> Path:
+    """The performance profiles (Agarwal et al. 2021, Fig. 5's kind): per configuration the fraction
+    of runs above each normalised score, with its pointwise 95% band."""
+    fig = Figure(figsize=(7.5, 5.0), dpi=120)
     ax = fig.subplots()
-    for label, runs in groups.items():
-        avg = seed_average(*_columns(runs))
-        if avg.steps.size == 0:
-            continue
-        mean, half_std = smooth(avg.mean, width), 0.5 * smooth(avg.std, width)
-        n = len(final_returns(*_columns(runs)))
-        ax.plot(avg.steps, mean, color=colours[label], lw=1.8, label=f"{label}: {n} seed{'s' if n != 1 else ''}")
-        ax.fill_between(avg.steps, mean - half_std, mean + half_std, color=colours[label], alpha=0.2, lw=0)
-    ax.set_title(task)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation return (mean over episodes)")
-    ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
+    for label in agg.configurations:
+        mine = [r for r in rows if r["configuration"] == label]
+        taus = [r["tau"] for r in mine]
+        ax.plot(taus, [r["fraction"] for r in mine], color=colours[label], lw=1.8, label=label)
+        ax.fill_between(taus, [r["ci_low"] for r in mine], [r["ci_high"] for r in mine], color=colours[label],
+                        alpha=0.15, lw=0)
+    ax.axvline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_title(f"Performance profiles over {len(agg.tasks)} tasks\n{', '.join(agg.tasks)}", fontsize=10)
+    ax.set_xlabel(f"normalised final return τ (final return / {aggregate.NORMALISER}'s final-return IQM "
+                  "on its task)")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8, frameon=False)
-    smoothing = f"centred moving average over {width} evaluations" if width > 1 else "not smoothed"
-    fig.text(0.01, 0.01, f"Line: mean over the seeds evaluated at each step; band: ±½ std over those seeds; "
-             f"{smoothing}.", fontsize=7, color="0.35")
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    _caption(fig, "Runs: the seeds of every task, each task weighing alike; band: 95% stratified bootstrap "
+             "interval at each τ; dotted: the normaliser's IQM.", 7.5)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path)
     return path
 
 
 def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], path: Path) -> Path:
     layers = _layer_order({r["layer"] for r in rows})
-    fig = Figure(figsize=(3.2 * len(layers) + 2.4, 3.4), dpi=120, layout="constrained")
+    labels = list(dict.fromkeys(r["configuration"] for r in rows))
+    fig = Figure(figsize=(3.4 * len(layers) + 0.6, 3.6 + 0.25 * -(-len(labels) // 3)), dpi=120, layout="constrained")
     axes = fig.subplots(1, len(layers), sharey=True, squeeze=False)[0]
     for ax, layer in zip(axes, layers, strict=True):
         for label in dict.fromkeys(r["configuration"] for r in rows):
@@ -409,13 +515,18 @@ def _plot_rates(task: str, rows: list[dict[str, Any]], colours: dict[str, Any], 
         ax.xaxis.set_major_formatter(FuncFormatter(_format_steps))
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("spikes per neuron and timestep")
-    # one legend for all panels: a configuration may lack a layer (only some codings spike at the input)
-    labels = list(dict.fromkeys(r["configuration"] for r in rows))
-    handles = [Line2D([], [], color=colours[label], lw=1.5) for label in labels]
-    fig.legend(handles, labels, loc="outside right upper", fontsize=7, frameon=False)
+    # one legend for all panels, beneath them: a configuration may lack a layer (only some codings
+    # spike at the input)
+    handles = [Line2D([], [], color=colours[label], lw=2.0) for label in labels]
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 3), fontsize=9, frameon=False)
     fig.suptitle(f"{task}: firing rates at each evaluation (line: mean over seeds; band: ±½ std)", fontsize=10)
     fig.savefig(path)
     return path
+
+
+def _caption(fig: Figure, text: str, width_in: float) -> None:
+    """A small grey note at the bottom left of ``fig``, wrapped to its width (``width_in`` inches)."""
+    fig.text(0.01, 0.01, "\n".join(textwrap.wrap(text, int(19 * width_in))), fontsize=7, color="0.35")
 
 
 def _layer_order(layers: set[str]) -> list[str]:
@@ -543,6 +654,71 @@ def _orderings_markdown(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _improvement_markdown(improvement: list[dict[str, Any]]) -> str:
+    """The section of each ordering's probability of improvement ("" for no ordering)."""
+    if not improvement:
+        return ""
+    lines = [
+        "",
+        "## Probability of improvement",
+        "",
+        ("For each claim above, **P(higher > lower)** (Agarwal et al., NeurIPS 2021): the probability that a seed of "
+         "the higher configuration, drawn at random, ends above a seed of the lower one drawn at random, over the "
+         "seeds' final returns, a tie counting one half. 0.5 is no difference; 1 (or 0) means every seed of one ends "
+         "above every seed of the other. 95% percentile-bootstrap interval (`scipy.stats.bootstrap`, "
+         f"{N_BOOT} resamples, the seeds of each configuration resampled on their own): an interval that holds "
+         "0.5 does not settle the order. **MuJoCo**: the versions each side trained with."),
+        "",
+        "| claim | task | higher | lower | P(higher > lower) [95% CI] | MuJoCo: higher; lower |",
+        "| --- | --- | --- | --- | ---: | --- |",
+    ]
+    for r in improvement:
+        higher, lower = r["higher"], r["lower"]
+        if r["higher_seeds"] != r["lower_seeds"]:
+            higher, lower = f"{higher}, {_seeds(r['higher_seeds'])}", f"{lower}, {_seeds(r['lower_seeds'])}"
+        lines.append(f"| {r['claim']} | {r['task']} | {higher} | {lower} | {_fmt_p(r['p_improvement'])} "
+                     f"[{_fmt_p(r['p_ci_low'])}, {_fmt_p(r['p_ci_high'])}] | {r['higher_mujoco']}; "
+                     f"{r['lower_mujoco']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _aggregate_markdown(agg: aggregate.Aggregate | None, scored: list[dict[str, Any]]) -> str:
+    """The section of the normalised scores across tasks ("" where fewer than two tasks qualify)."""
+    if agg is None:
+        return ""
+    name = aggregate.NORMALISER
+    left = "; ".join(f"{label} on {', '.join(tasks)}" for label, tasks in agg.left_out.items())
+    lines = [
+        "",
+        f"## Across tasks: final returns normalised by {name}'s",
+        "",
+        (f"Each seed's final return divided by **{name}'s final-return IQM on its task** (Table 1 above: "
+         + ", ".join(f"{t} {_fmt(agg.normaliser[t])}" for t in agg.tasks)
+         + f"), so that {name}'s IQM is 1 on every task. Per configuration, over all its seeds on these "
+         f"{len(agg.tasks)} tasks (each of {name}'s comparable configurations evaluated last at {name}'s step "
+         f"with its conventions): the **IQM of the normalised scores** and the **fraction of runs above 1**, the "
+         f"performance profile at {name}'s IQM, each with a 95% stratified-bootstrap interval (Agarwal et al., "
+         f"NeurIPS 2021: each task's seeds resampled on their own, {N_BOOT} resamples, `scipy.stats.bootstrap`). "
+         "Only configurations with a row on every one of these tasks are scored"
+         + (f"; left out: {left}." if left else ".")
+         + " `profiles.png`: each configuration's performance profile, the fraction of runs above each "
+         "normalised score, averaged over the tasks, with its pointwise 95% band."),
+        "",
+        "| configuration | tasks | seeds | normalised final return IQM [95% CI] | runs above 1 [95% CI] |",
+        "| --- | ---: | ---: | ---: | ---: |",
+    ]
+    for r in scored:
+        lines.append(f"| {r['configuration']} | {r['tasks']} | {r['n_runs']} | {_fmt_p(r['normalised_iqm'])} "
+                     f"[{_fmt_p(r['normalised_ci_low'])}, {_fmt_p(r['normalised_ci_high'])}] "
+                     f"| {_fmt_p(r['above_normaliser'])} [{_fmt_p(r['above_ci_low'])}, {_fmt_p(r['above_ci_high'])}] |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt_p(value: float) -> str:
+    """A probability, a fraction or a normalised score, to two decimals."""
+    return "–" if math.isnan(value) else f"{value:.2f}"
+
+
 def _seeds(n: int) -> str:
     return "1 seed" if n == 1 else f"{n} seeds"
 
@@ -560,7 +736,9 @@ def _format_steps(x: float, _pos: int) -> str:
 
 
 def _file_safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+    """``name`` in a file name: each run of other characters than letters, digits, '.', '_' and '-'
+    as one '_', none at the ends (``mdc-san (neuron=lif)`` -> ``mdc-san_neuron_lif``)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_")
 
 
 def _configuration_order(label: str) -> tuple[int, str]:

@@ -167,9 +167,14 @@ def split_seeds(configurations: Sequence[Configuration], per_run: int | None) ->
         seeds = c.train.seeds
         blocks = -(-len(seeds) // per_run)
         for block in seed_blocks(seeds, blocks):
-            suffix = f"_seeds{block[0]}-{block[-1]}" if len(block) > 1 else f"_seed{block[0]}"
-            out.append(Configuration(c.name + suffix, dataclasses.replace(c.train, seeds=block)))
+            out.append(Configuration(block_name(c.name, block), dataclasses.replace(c.train, seeds=block)))
     return out
+
+
+def block_name(name: str, seeds: Sequence[int]) -> str:
+    """The run folder of the block ``seeds`` of configuration ``name``: ``NAME_seedsA-B`` (its
+    first and last seed), ``NAME_seedA`` for one seed (:func:`split_seeds`)."""
+    return f"{name}_seeds{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"{name}_seed{seeds[0]}"
 
 
 def _names(grid: dict[str, Any], key: str, label: str, required: bool = False,
