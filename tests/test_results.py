@@ -1,0 +1,114 @@
+"""The committed results (``results/``) as a reviewer reads them: no record names a path of the
+machine that made it, the reproduction's run folders are named as ``mdcsan experiment`` names
+them, every record of ``mdcsan train`` holds its full settings, and the READMEs' tables of how each
+cell trained are what the records say (``benchmarks/run_records.py``)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from mdcsan.actors import ACTORS, default_options
+from mdcsan.config import FIELDS, from_record
+from mdcsan.experiment.grid import block_name, run_name
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+REPRODUCTION = [RESULTS / "paper-main-300k", RESULTS / "paper-main-1m"]
+#: An absolute path: a '/' that no word, '.', ':' or '~' precedes, then a folder and another '/'
+#: (``/work/...``, ``"/tmp/...``, ``/home/u/.venv/bin/...``); a home-relative ``~/``; a drive.
+ABSOLUTE = re.compile(r"(?<![\w.:/~-])/[\w.+-]+/|(?<![\w.-])~/|\b[A-Za-z]:\\")
+
+
+def committed_files(top: Path) -> list[Path]:
+    """The tracked and untracked (not ignored) files under ``top``."""
+    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", str(top.relative_to(ROOT))], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout.split("\n")
+    return [ROOT / f for f in out if f and (ROOT / f).is_file()]
+
+
+def absolute_paths(text: str) -> list[str]:
+    """Each absolute path in ``text``, with a little context."""
+    return [text[max(0, m.start() - 30):m.end() + 30] for m in ABSOLUTE.finditer(text)]
+
+
+@pytest.mark.parametrize("text, found", [
+    ('"command": ["/work/main/.venv/bin/mdcsan", "train"]', True),
+    ('"--popsan-repo", "/tmp/pop-spiking-deep-rl"', True),
+    ("--run-dir /home/me/runs/Hopper-v5_dan", True),
+    ("cd ~/runs", True),
+    ('"command": ["mdcsan", "train", "--run-dir", "Hopper-v5_dan"]', False),
+    ("see [the 1M runs](../paper-main-1m/README.md), https://github.com/x/y, bf16/fp32 and 0.5 / 1", False),
+])
+def test_the_absolute_path_detector(text, found):
+    assert bool(absolute_paths(text)) == found
+
+
+def test_no_committed_result_names_a_path_of_its_machine():
+    files = committed_files(RESULTS)
+    assert len(files) > 100
+    found = {}
+    for path in files:
+        data = path.read_bytes()
+        if b"\0" in data[:8192]:  # a figure
+            continue
+        if hits := absolute_paths(data.decode("utf-8")):
+            found[str(path.relative_to(ROOT))] = hits[:3]
+    assert not found, f"absolute paths in committed results: {found}"
+
+
+def records(top: Path) -> list[tuple[Path, dict]]:
+    return [(p.parent, json.loads(p.read_text())) for p in sorted(top.rglob("config.json"))]
+
+
+def test_the_reproductions_run_folders_are_named_as_mdcsan_experiment_names_them():
+    """``TASK_ACTOR[_CODING_NEURON][_OUTPUT]`` (``run_name``), plus ``_seedsA-B`` or ``_seedA`` for a
+    block of fewer seeds than the grids train (``--seeds-per-run``)."""
+    for top in REPRODUCTION:
+        grid_seeds = {tuple(tomllib.loads(g.read_text())["train"]["seeds"]) for g in (top / "grids").glob("*.toml")}
+        assert len(grid_seeds) == 1, top
+        (seeds,) = grid_seeds
+        folders = records(top)
+        assert folders
+        for folder, record in folders:
+            cfg = from_record(record)
+            name = run_name(cfg) if tuple(cfg.seeds) == seeds else block_name(run_name(cfg), cfg.seeds)
+            assert folder.name == name, f"{folder.relative_to(ROOT)} holds {name}"
+
+
+def test_every_record_of_mdcsan_train_holds_its_full_settings():
+    """Every setting of ``mdcsan train`` and every option of its actor, at the value it ran with
+    (Pop-DAN's ``pop_output`` above all: a record without it would train ReLU units today)."""
+    trained = [(f, r) for f, r in records(RESULTS) if r.get("actor") in ACTORS and "reconstructed" not in r]
+    assert len(trained) > 50
+    for folder, record in trained:
+        assert set(FIELDS) <= set(record), (folder, sorted(set(FIELDS) - set(record)))
+        assert set(default_options(record["actor"])) <= set(record["actor_options"]), folder
+        if record["actor"] == "pop-dan":
+            assert record["pop_output"] == record["actor_options"]["pop_output"], folder
+
+
+def run_records(*args: str) -> str:
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run_records.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, check=True)
+    return done.stdout.strip()
+
+
+@pytest.mark.parametrize("top", REPRODUCTION, ids=lambda p: p.name)
+def test_where_each_cell_trained_is_what_the_records_say(top):
+    folders = [str(f.relative_to(ROOT)) for f, _ in records(top)]
+    table = run_records("cells", *folders)
+    assert table in (top / "README.md").read_text(), \
+        f"{top.name}/README.md lacks `python benchmarks/run_records.py cells {top.relative_to(ROOT)}/*-v5_*`'s table"
+
+
+def test_the_mujoco_versions_of_compared_pairs_are_the_reports():
+    improvement = RESULTS / "paper-main-300k" / "report" / "improvement.csv"
+    table = run_records("mujoco", str(improvement.relative_to(ROOT)))
+    assert table in (RESULTS / "README.md").read_text()
