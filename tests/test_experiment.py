@@ -4,7 +4,9 @@ failing, locked, and killed then restarted."""
 import csv
 import dataclasses
 import fcntl
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,11 +21,13 @@ from mdcsan.experiment import (
     expand_grid,
     load_grid,
     plan,
+    run_name,
     run_state,
     scale,
     shipped_grids,
     split_seeds,
 )
+from mdcsan.experiment.grid import theta_id
 
 TASKS = ["AntNoContactForces-v5", "HalfCheetah-v5", "Walker2d-v5", "Hopper-v5"]
 TINY_TRAIN = """
@@ -277,6 +281,42 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "12 configurations as 24 runs" in out and out.count("start a new run") == 24
     assert f"--run-dir {runs}/Hopper-v5_dan_seeds5-9 --env Hopper-v5 --actor dan --seeds 5 6 7 8 9 " in out
+
+
+def test_a_learned_theta_names_a_folder_of_its_own_by_its_values(tmp_path, monkeypatch):
+    """`dn_theta` in [train] adds `_theta-ID` to the spiking configurations' names, ID from the
+    file's four values, never its path: another file of the same values gives the same name, other
+    values another; theta*'s and the other actors' names do not change; a block names its seeds after
+    it; a missing file is refused, naming the grid."""
+    monkeypatch.chdir(tmp_path)
+    for name, theta in (("a.json", [-0.2, 0.5, 0.03, 0.1]), ("b/theta.json", [-0.2, 0.5, 0.03, 0.1]),
+                        ("c.json", [-0.2, 0.5, 0.03, 0.11])):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text(json.dumps({"theta": theta}))
+    path = tmp_path / "g.toml"
+
+    def names(theta_file):
+        path.write_text('tasks = ["Hopper-v5"]\nactors = ["dan", "mdc-san"]\nneurons = ["dn", "lif"]\n'
+                        + (f'[train]\ndn_theta = "{theta_file}"\n' if theta_file else ""))
+        return [c.name for c in expand_grid(load_grid(path))]
+
+    assert names(None) == ["Hopper-v5_dan", "Hopper-v5_mdc-san_pop_dn", "Hopper-v5_mdc-san_pop_lif"]
+    learned = names("a.json")
+    ident = theta_id([-0.2, 0.5, 0.03, 0.1])
+    assert re.fullmatch(r"[0-9a-f]{8}", ident)
+    assert learned == ["Hopper-v5_dan", f"Hopper-v5_mdc-san_pop_dn_theta-{ident}",
+                       f"Hopper-v5_mdc-san_pop_lif_theta-{ident}"]
+    assert names("b/theta.json") == learned
+    assert names(str(tmp_path / "a.json")) == learned
+    assert names("c.json")[1] == f"Hopper-v5_mdc-san_pop_dn_theta-{theta_id([-0.2, 0.5, 0.03, 0.11])}" != learned[1]
+    names("a.json")
+    (dn,) = scale([c for c in expand_grid(load_grid(path)) if c.train.neuron == "dn"], seeds=[0, 1, 2, 3, 4])
+    assert [c.name for c in split_seeds([dn], 3)] == [f"{learned[1]}_seeds0-2", f"{learned[1]}_seeds3-4"]
+    # a run's record holds the values, so its name needs no file
+    (tmp_path / "a.json").unlink()
+    assert run_name(dn.train, [-0.2, 0.5, 0.03, 0.1]) == learned[1]
+    with pytest.raises(UserError, match=r"grid g: \[train\] dn_theta: no theta file at gone.json"):
+        names("gone.json")
 
 
 def test_pop_outputs_multiply_pop_dan_only_and_name_its_folders(tmp_path):

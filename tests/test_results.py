@@ -16,7 +16,7 @@ import pytest
 
 from mdcsan.actors import ACTORS, default_options
 from mdcsan.config import FIELDS, from_record
-from mdcsan.experiment.grid import block_name, run_name
+from mdcsan.experiment.grid import block_name, run_name, theta_id
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -67,9 +67,18 @@ def records(top: Path) -> list[tuple[Path, dict]]:
     return [(p.parent, json.loads(p.read_text())) for p in sorted(top.rglob("config.json"))]
 
 
+def experiment_name(record: dict, grid_seeds: tuple[int, ...]) -> str:
+    """The run folder ``mdcsan experiment`` gives the run of ``record``: ``run_name`` (theta from
+    the record's values where ``--dn-theta`` gave it: the file stayed behind), plus the block's seeds
+    where it trained fewer than the grids' ``grid_seeds``."""
+    cfg = from_record(record)
+    name = run_name(cfg, record.get("actor_options", {}).get("theta"))
+    return name if tuple(cfg.seeds) == grid_seeds else block_name(name, cfg.seeds)
+
+
 def test_the_reproductions_run_folders_are_named_as_mdcsan_experiment_names_them():
-    """``TASK_ACTOR[_CODING_NEURON][_OUTPUT]`` (``run_name``), plus ``_seedsA-B`` or ``_seedA`` for a
-    block of fewer seeds than the grids train (``--seeds-per-run``)."""
+    """``TASK_ACTOR[_CODING_NEURON][_theta-ID][_OUTPUT]`` (``run_name``), plus ``_seedsA-B`` or
+    ``_seedA`` for a block of fewer seeds than the grids train (``--seeds-per-run``)."""
     for top in REPRODUCTION:
         grid_seeds = {tuple(tomllib.loads(g.read_text())["train"]["seeds"]) for g in (top / "grids").glob("*.toml")}
         assert len(grid_seeds) == 1, top
@@ -77,9 +86,22 @@ def test_the_reproductions_run_folders_are_named_as_mdcsan_experiment_names_them
         folders = records(top)
         assert folders
         for folder, record in folders:
-            cfg = from_record(record)
-            name = run_name(cfg) if tuple(cfg.seeds) == seeds else block_name(run_name(cfg), cfg.seeds)
+            name = experiment_name(record, seeds)
             assert folder.name == name, f"{folder.relative_to(ROOT)} holds {name}"
+
+
+def test_a_cell_trained_with_a_learned_theta_is_named_by_its_values():
+    """Fig. 5's cell (``--dn-theta``) beside theta*'s: named by the four values its record holds,
+    wherever its theta.json was (here a file that is not on this machine)."""
+    star = json.loads((RESULTS / "paper-main-300k" / "Hopper-v5_mdc-san_pop_dn" / "config.json").read_text())
+    theta = [-0.2, 0.5, 0.03, 0.1]
+    learned = {**star, "dn_theta": "prelearn-ant/theta.json",
+               "actor_options": {**star["actor_options"], "theta": theta}}
+    seeds = tuple(star["seeds"])
+    assert experiment_name(star, seeds) == "Hopper-v5_mdc-san_pop_dn"
+    name = f"Hopper-v5_mdc-san_pop_dn_theta-{theta_id(theta)}"
+    assert experiment_name(learned, seeds) == name
+    assert experiment_name({**learned, "seeds": [3, 4]}, seeds) == f"{name}_seeds3-4"
 
 
 def test_every_record_of_mdcsan_train_holds_its_full_settings():

@@ -18,8 +18,12 @@ neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) 
 nor multiply, the non-spiking actors (``dan``, ``pop-dan``), and ``pop_outputs`` (``--pop-output``)
 multiplies ``pop-dan`` only. Each configuration is one ``mdcsan train`` process training all
 seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR``,
-``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``) or ``TASK_pop-dan_OUTPUT``. Grids that
-share a configuration with the same settings share its run folder.
+``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``) or ``TASK_pop-dan_OUTPUT``; a
+spiking configuration whose ``[train]`` sets ``dn_theta`` (pre-learned neuron parameters in place
+of theta*) adds ``_theta-ID``, ID naming the file's four values, not its path
+(:func:`~mdcsan.experiment.grid.theta_id`; e.g. ``Hopper-v5_mdc-san_pop_dn_theta-1a2b3c4d``), so
+that it never shares theta*'s folder. Grids that share a configuration with the same settings
+share its run folder.
 
 Running a grid again does only what is missing: a run whose checkpoint has reached its total steps
 is skipped, an unfinished one is resumed from its checkpoint (``total_steps`` may have grown), a

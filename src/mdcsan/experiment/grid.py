@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
+import json
 import os
 import re
 import tomllib
@@ -95,7 +97,11 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
             for coding, neuron, pop_output in axes:
                 cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
                                                    "pop_output": pop_output, **copy.deepcopy(settings)}))
-                configurations.append(Configuration(run_name(cfg), cfg))
+                try:
+                    name = run_name(cfg)
+                except UserError as err:
+                    raise UserError(f"{label}: [train] dn_theta: {err}") from None
+                configurations.append(Configuration(name, cfg))
     names = [c.name for c in configurations]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
@@ -106,17 +112,35 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     return configurations
 
 
-def run_name(cfg: TrainConfig) -> str:
+def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     """The run folder name of a configuration: ``TASK_ACTOR``, plus ``_CODING_NEURON`` for a
-    spiking actor and ``_OUTPUT`` (its output units) for ``pop-dan``, each part reduced to letters,
-    digits, '.' and '-'."""
+    spiking actor, ``_theta-ID`` where ``dn_theta`` replaces the dynamic neurons' theta* (ID:
+    :func:`theta_id` of the parameters it gives) and ``_OUTPUT`` (its output units) for
+    ``pop-dan``, each part reduced to letters, digits, '.' and '-'.
+
+    Args:
+        cfg: the configuration's settings.
+        theta: the parameters ``dn_theta`` gives, ``[4]``, where they are known (a run record's
+            ``actor_options["theta"]``, its file being elsewhere); read from ``cfg.dn_theta``
+            otherwise. Unused without ``dn_theta``.
+    """
     parts = [cfg.env, cfg.actor]
     defaults = default_options(cfg.actor)
     if issubclass(ACTORS[cfg.actor], SpikingActor):
         parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
+        if cfg.dn_theta is not None:
+            parts.append(f"theta-{theta_id(cfg.actor_options()['theta'] if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
     return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
+
+
+def theta_id(theta: Sequence[float]) -> str:
+    """A short name of dynamic-neuron parameters (theta_v, theta_u, theta_r, theta_s) ``[4]``, the
+    same on every machine for the same values, wherever their file lies: the first 8 hex digits of
+    the SHA-256 of the JSON list of the four floats (as Python writes a float: the shortest text
+    that reads back as it)."""
+    return hashlib.sha256(json.dumps([float(v) for v in theta]).encode()).hexdigest()[:8]
 
 
 def scale(configurations: Sequence[Configuration], total_steps: int | None = None,
