@@ -9,6 +9,7 @@ import pytest
 
 from mdcsan.analysis import published, report
 from mdcsan.analysis.report import configuration_label, load_run, make_report
+from mdcsan.cli import main
 from mdcsan.errors import UserError
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -448,3 +449,147 @@ def test_an_energy_file_is_named_by_its_configuration_without_a_stray_underscore
     written = make_report([run], tmp_path / "out")
     assert [p.name for p in written["energy"]] == ["energy_Hopper-v5_mdc-san_neuron_lif.csv",
                                                   "energy_Hopper-v5_mdc-san_neuron_lif.png"]
+
+
+def coding_runs(tmp_path, codings, env="Hopper-v5"):
+    """MDC-SAN (DN, theta*) with each coding of ``codings`` ({coding: (seed 0's returns, seed 1's)}),
+    two seeds at 10k and 20k each."""
+    out = {}
+    for coding, returns in codings.items():
+        rows = [(s, 10000 * (i + 1), str(r)) for s, seq in enumerate(returns) for i, r in enumerate(seq)]
+        out[coding] = write_run(tmp_path / f"{env}-{coding}", env, "mdc-san", [0, 1], rows,
+                                None if coding == "pop" else {"coding": coding})
+    return out
+
+
+#: Fig. 4's five codings on one task, each seed (first evaluation, final): Table 1 numbers (the
+#: seed averages' maximum, at 20k) and final IQMs (two seeds: their mean, interval [lower, higher])
+#: pop 1000 [900, 1100]; pop-det 770 [720, 820]; pop-uni 1050 [800, 1300]; pop-poi 400 [350, 450];
+#: poi 100 [50, 150].
+FIG4_RETURNS = {"pop": ((100, 900), (200, 1100)), "pop-det": ((100, 720), (100, 820)),
+                "pop-uni": ((100, 800), (100, 1300)), "pop-poi": ((100, 350), (100, 450)),
+                "poi": ((10, 50), (10, 150))}
+
+
+def test_fig4_checks_the_three_claims_on_the_codings_of_mdc_san(tmp_path):
+    """Claim 1, C_poi below each of the four population codings; claim 2, C_pop above each of the
+    other four; claim 3, the three C_pop + rate codings alike pairwise. Only MDC-SAN's codings with
+    dynamic neurons are compared, the coding differing alone; each ordering has its probability of
+    improvement, each alike pair too, and the task its Fig. 4 figure."""
+    codings = coding_runs(tmp_path, FIG4_RETURNS)
+    lif_poi = write_run(tmp_path / "lif-poi", "Hopper-v5", "mdc-san", [0, 1],
+                        [(s, t, "5000") for s in (0, 1) for t in (10000, 20000)], {"coding": "poi", "neuron": "lif"})
+    dan = write_run(tmp_path / "dan", "Hopper-v5", "dan", [0, 1],
+                    [(s, t, "500") for s in (0, 1) for t in (10000, 20000)])
+    written = make_report([*codings.values(), lif_poi, dan], tmp_path / "out")
+    md = written["table_md"].read_text()
+    lines = [line for line in md.split("## The paper's orderings")[1].split("## Probability")[0].splitlines()
+             if line.startswith("| Hopper-v5 |")]
+    claim1 = [line for line in lines if published.FIG4_CLAIMS[0] in line]
+    assert [line.split(" | ")[2:4] for line in claim1] == [
+        ["mdc-san", "mdc-san (coding=poi)"], ["mdc-san (coding=pop-det)", "mdc-san (coding=poi)"],
+        ["mdc-san (coding=pop-uni)", "mdc-san (coding=poi)"], ["mdc-san (coding=pop-poi)", "mdc-san (coding=poi)"]]
+    assert claim1[3].endswith("| holds: 400.0 vs 100.0 "
+                              "| holds, intervals apart: 400.0 [350.0, 450.0] vs 100.0 [50.0, 150.0] |")
+    claim2 = [line for line in lines if published.FIG4_CLAIMS[1] in line]
+    assert [line.split(" | ")[3] for line in claim2] == [
+        "mdc-san (coding=pop-det)", "mdc-san (coding=pop-uni)", "mdc-san (coding=pop-poi)", "mdc-san (coding=poi)"]
+    assert claim2[0].endswith("| holds: 1000.0 vs 770.0 "
+                              "| holds, intervals apart: 1000.0 [900.0, 1100.0] vs 770.0 [720.0, 820.0] |")
+    assert claim2[1].endswith("| reversed: 1000.0 vs 1050.0 "
+                              "| reversed, intervals overlap: 1000.0 [900.0, 1100.0] vs 1050.0 [800.0, 1300.0] |")
+    # Fig. 3's MDC-SAN is C_pop's alone; the LIF poi cell is in no claim
+    fig3 = [line.split(" | ")[2:4] for line in lines if "| Fig. 3, Table 1 |" in line]
+    assert fig3 == [["mdc-san", "dan"]]
+    assert "neuron=lif" not in md.split("## The paper's orderings")[1]
+
+    alike = md.split("## Fig. 4: the population codings with rate coding, pairwise")[1].split("## Across")[0]
+    pairs = [line for line in alike.splitlines() if line.startswith("| Hopper-v5 |")]
+    assert pairs == [
+        "| Hopper-v5 | Fig. 4, C_pop + rate codings alike | mdc-san (coding=pop-det) | mdc-san (coding=pop-uni) "
+        "| 26.7% apart: 770.0 vs 1050.0 "
+        "| holds, intervals overlap: 770.0 [720.0, 820.0] vs 1050.0 [800.0, 1300.0] | 0.25 [0.00, 1.00] | –; – |",
+        "| Hopper-v5 | Fig. 4, C_pop + rate codings alike | mdc-san (coding=pop-det) | mdc-san (coding=pop-poi) "
+        "| 48.1% apart: 770.0 vs 400.0 "
+        "| does not hold, intervals apart: 770.0 [720.0, 820.0] vs 400.0 [350.0, 450.0] | 1.00 [1.00, 1.00] | –; – |",
+        "| Hopper-v5 | Fig. 4, C_pop + rate codings alike | mdc-san (coding=pop-uni) | mdc-san (coding=pop-poi) "
+        "| 61.9% apart: 1050.0 vs 400.0 "
+        "| does not hold, intervals apart: 1050.0 [800.0, 1300.0] vs 400.0 [350.0, 450.0] | 1.00 [1.00, 1.00] | –; – |"]
+    with written["alike"].open(newline="") as f:
+        assert [(r["first"], r["second"], r["final"]) for r in csv.DictReader(f)] == [
+            ("mdc-san (coding=pop-det)", "mdc-san (coding=pop-uni)", "holds, intervals overlap"),
+            ("mdc-san (coding=pop-det)", "mdc-san (coding=pop-poi)", "does not hold, intervals apart"),
+            ("mdc-san (coding=pop-uni)", "mdc-san (coding=pop-poi)", "does not hold, intervals apart")]
+    # P(pop > pop-uni): 900 and 1100 against 800 and 1300, 2 of 4 pairs above
+    improvement = md.split("## Probability of improvement")[1].split("## Fig. 4")[0]
+    assert (f"| {published.FIG4_CLAIMS[1]} | Hopper-v5 | mdc-san | mdc-san (coding=pop-uni) | 0.50 ["
+            in improvement)
+    assert sum(published.FIG4_CLAIMS[0] in line for line in improvement.splitlines()) == 4
+
+    assert report.fig4_configurations([r for r in written["rows"] if r["task"] == "Hopper-v5"]) == [
+        "mdc-san", "mdc-san (coding=pop-det)", "mdc-san (coding=pop-uni)", "mdc-san (coding=pop-poi)",
+        "mdc-san (coding=poi)"]
+    assert set(written["fig4"]) == {"Hopper-v5"}
+    assert written["fig4"]["Hopper-v5"].name == "fig4_Hopper-v5.png"
+    assert written["fig4"]["Hopper-v5"].read_bytes().startswith(PNG_MAGIC)
+
+
+def test_fig4_needs_two_codings_and_claim_3_two_rate_codings(tmp_path):
+    """One coding makes no Fig. 4; C_pop and C_poi make its figure and claims 1 and 2 (their one
+    pair) without claim 3; codings evaluated last at other steps are not compared."""
+    runs = coding_runs(tmp_path, {k: FIG4_RETURNS[k] for k in ("pop", "poi", "pop-det")})
+    alone = make_report([runs["pop"]], tmp_path / "alone")
+    assert alone["fig4"] == {} and "Fig. 4" not in alone["table_md"].read_text()
+    two = make_report([runs["pop"], runs["poi"]], tmp_path / "two")
+    md = two["table_md"].read_text()
+    assert [line.split(" | ")[1:4] for line in md.splitlines() if "| Fig. 4" in line and line.startswith("| Hop")] \
+        == [[published.FIG4_CLAIMS[0], "mdc-san", "mdc-san (coding=poi)"],
+            [published.FIG4_CLAIMS[1], "mdc-san", "mdc-san (coding=poi)"]]
+    assert "## Fig. 4: the population codings" not in md and two["alike"] is None
+    assert set(two["fig4"]) == {"Hopper-v5"}
+    early = write_run(tmp_path / "early", "Hopper-v5", "mdc-san", [0, 1], [(0, 10000, "50"), (1, 10000, "60")],
+                      {"coding": "pop-uni"})
+    written = make_report([runs["pop-det"], early], tmp_path / "steps")
+    assert written["fig4"] == {} and written["alike"] is None
+
+
+def test_a_learned_theta_is_a_configuration_checked_against_theta_star(tmp_path):
+    """Fig. 5: MDC-SAN (C_pop) trained with a learned theta (`--dn-theta`) is labelled by its theta
+    and checked not below the theta* cell, only theta differing; it is not the paper's MDC-SAN, so
+    no Fig. 3 claim nor published number is set beside it."""
+    theta = [-0.2, 0.5, 0.03, 0.1]
+    rows = [(s, 10000 * (i + 1), str(r)) for s, seq in enumerate(((100, 800), (100, 1000))) for i, r in enumerate(seq)]
+    learned = write_run(tmp_path / "learned", "Hopper-v5", "mdc-san", [0, 1], rows, {"theta": theta})
+    star = coding_runs(tmp_path, {"pop": FIG4_RETURNS["pop"]})["pop"]
+    dan = write_run(tmp_path / "dan", "Hopper-v5", "dan", [0, 1],
+                    [(s, t, "500") for s in (0, 1) for t in (10000, 20000)])
+    label = "mdc-san (theta=[-0.2, 0.5, 0.03, 0.1])"
+    assert load_run(learned).configuration == label
+    written = make_report([learned, star, dan], tmp_path / "out")
+    md = written["table_md"].read_text()
+    lines = [line for line in md.split("## The paper's orderings")[1].splitlines() if line.startswith("| Hopper-v5 |")]
+    # seed averages 100, 900 against 150, 1000; finals 800, 1000 against 900, 1100
+    assert [line for line in lines if published.FIG5_CLAIM in line] == [
+        f"| Hopper-v5 | {published.FIG5_CLAIM} | {label} | mdc-san | reversed: 900.0 vs 1000.0 "
+        "| reversed, intervals overlap: 900.0 [800.0, 1000.0] vs 1000.0 [900.0, 1100.0] |"]
+    assert [line.split(" | ")[2:4] for line in lines if "| Fig. 3, Table 1 |" in line] == [["mdc-san", "dan"]]
+    beside = md.split("## Beside the published numbers")[1].split("## The paper's")[0]
+    assert label not in beside and "| Hopper-v5 | mdc-san | 20k |" in beside
+    # P(learned > theta*): 800 and 1000 against 900 and 1100, 1 of 4 pairs above
+    assert f"| {published.FIG5_CLAIM} | Hopper-v5 | {label} | mdc-san | 0.25 [" in md
+    # a second learned theta is checked against theta* alone, never against the first
+    other = write_run(tmp_path / "other", "Hopper-v5", "mdc-san", [0, 1], rows, {"theta": [-0.1, 0.4, 0.02, 0.1]})
+    md = make_report([learned, other, star], tmp_path / "two")["table_md"].read_text()
+    assert [line.split(" | ")[2:4] for line in md.splitlines() if f"| Hopper-v5 | {published.FIG5_CLAIM} |" in line] \
+        == [["mdc-san (theta=[-0.1, 0.4, 0.02, 0.1])", "mdc-san"], [label, "mdc-san"]]
+
+
+def test_a_run_trained_with_dn_theta_reports_its_theta(tmp_path):
+    """The label comes from what `mdcsan train --dn-theta` records: the four values of theta.json."""
+    theta_file = tmp_path / "theta.json"
+    theta_file.write_text(json.dumps({"theta": [-0.25, 0.6, 0.015, 0.125]}))
+    run_dir = tmp_path / "run"
+    assert main(["train", "--env", "Pendulum-v1", "--actor", "mdc-san", "--dn-theta", str(theta_file),
+                 "--total-steps", "100", "--eval-every", "100", "--eval-episodes", "1", "--start-steps", "50",
+                 "--batch-size", "32", "--buffer-size", "1000", "--no-progress", "--run-dir", str(run_dir)]) == 0
+    assert load_run(run_dir).configuration == "mdc-san (theta=[-0.25, 0.6, 0.015, 0.125])"

@@ -4,7 +4,8 @@ Statistical Precipice") over the rows of :func:`mdcsan.analysis.report.make_repo
 
 - per task and claim (:func:`mdcsan.analysis.published.orderings`), the probability of
   improvement P(higher > lower) over the two configurations' final returns per seed, with its
-  95% interval (:func:`improvement_rows`);
+  95% interval (:func:`improvement_rows`); for each pair claimed alike
+  (:func:`mdcsan.analysis.published.alike`), P(first > second) likewise (:func:`alike_rows`);
 - across tasks, each seed's final return normalised by DAN's final-return IQM on its task, and per
   configuration the IQM of those scores over every task's seeds with a stratified bootstrap
   interval (:func:`aggregate_rows`) and the performance profile, the fraction of runs above each
@@ -39,6 +40,8 @@ PROFILE_STEP = 0.02
 
 IMPROVEMENT_COLUMNS = ("task", "claim", "higher", "lower", "higher_seeds", "lower_seeds", "p_improvement",
                        "p_ci_low", "p_ci_high", "higher_mujoco", "lower_mujoco")
+ALIKE_COLUMNS = ("task", "claim", "first", "second", "table_1", "final", "first_seeds", "second_seeds",
+                 "p_improvement", "p_ci_low", "p_ci_high", "first_mujoco", "second_mujoco")
 AGGREGATE_COLUMNS = ("configuration", "tasks", "n_runs", "normalised_iqm", "normalised_ci_low",
                      "normalised_ci_high", "above_normaliser", "above_ci_low", "above_ci_high")
 PROFILE_COLUMNS = ("configuration", "tau", "fraction", "ci_low", "ci_high")
@@ -56,12 +59,28 @@ def improvement_rows(rows: list[dict[str, Any]], n_boot: int, seed: int = 0) -> 
     pairs = list(dict.fromkeys((c["rule"], c["higher"], c["lower"]) for c in checks))
     for c in sorted(checks, key=lambda c: (c["rule"], pairs.index((c["rule"], c["higher"], c["lower"])))):
         hi, lo = by_label[(c["task"], c["higher"])], by_label[(c["task"], c["lower"])]
-        low, high = improvement_ci(hi["final_returns"], lo["final_returns"], n_boot=n_boot, seed=seed)
         out.append({"task": c["task"], "claim": c["claim"], "higher": c["higher"], "lower": c["lower"],
-                    "higher_seeds": hi["n_seeds"], "lower_seeds": lo["n_seeds"],
-                    "p_improvement": probability_of_improvement(hi["final_returns"], lo["final_returns"]),
-                    "p_ci_low": low, "p_ci_high": high, "higher_mujoco": hi["mujoco"], "lower_mujoco": lo["mujoco"]})
+                    **_p_of_improvement(hi, lo, ("higher", "lower"), n_boot, seed)})
     return out
+
+
+def alike_rows(rows: list[dict[str, Any]], n_boot: int, seed: int = 0) -> list[dict[str, Any]]:
+    """For every pair :func:`~mdcsan.analysis.published.alike` checks on ``rows``, in its order, the
+    verdicts, P(first > second) over the seeds' final returns with its interval, the seed counts
+    and the MuJoCo versions of each side: rows of :data:`ALIKE_COLUMNS`."""
+    by_label = {(r["task"], r["configuration"]): r for r in rows}
+    return [{**c, **_p_of_improvement(by_label[(c["task"], c["first"])], by_label[(c["task"], c["second"])],
+                                 ("first", "second"), n_boot, seed)} for c in published.alike(rows)]
+
+
+def _p_of_improvement(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str], n_boot: int,
+                 seed: int) -> dict[str, Any]:
+    """P(a > b) over two rows' final returns with its interval, and each row's seed count and
+    MuJoCo versions under the keys ``NAME_seeds`` and ``NAME_mujoco`` of ``names``."""
+    low, high = improvement_ci(a["final_returns"], b["final_returns"], n_boot=n_boot, seed=seed)
+    return {f"{names[0]}_seeds": a["n_seeds"], f"{names[1]}_seeds": b["n_seeds"],
+            "p_improvement": probability_of_improvement(a["final_returns"], b["final_returns"]),
+            "p_ci_low": low, "p_ci_high": high, f"{names[0]}_mujoco": a["mujoco"], f"{names[1]}_mujoco": b["mujoco"]}
 
 
 @dataclass(frozen=True)

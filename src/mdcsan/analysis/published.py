@@ -10,17 +10,21 @@ An ordering claim ``higher above lower`` is checked per task on two statistics o
 :func:`mdcsan.analysis.report.make_report`'s rows: Table 1's number (the maximum of the seed-averaged
 return, a point estimate) and the final return's IQM with its 95% bootstrap interval. The verdict
 says whether the point estimates are in the claimed order and whether the intervals are apart.
+A claim that two configurations perform alike (Fig. 4's third) is checked on the same two
+statistics (:func:`alike_verdict`): how far apart the Table 1 numbers are, and whether the final
+intervals overlap.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import VARIANTS
+from ..neurons import THETA_STAR
 
 
 @dataclass(frozen=True)
@@ -101,31 +105,80 @@ class Ordering:
         return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in self.varies)
 
 
+@dataclass(frozen=True)
+class Alike:
+    """The claim that ``first`` and ``second`` perform alike ("little difference"), and where the
+    paper makes it (``claim``); ``varies`` as in :class:`Ordering`."""
+
+    first: Side
+    second: Side
+    claim: str
+    varies: tuple[str, ...] | None = None
+
+    def pairs(self, a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+        """Whether rows ``a`` and ``b`` are a pair this claim compares (as :meth:`Ordering.pairs`)."""
+        return Ordering(self.first, self.second, self.claim, self.varies).pairs(a, b)
+
+
+def mdc_san(coding: str = "pop") -> Side:
+    """MDC-SAN as the paper trains it, dynamic neurons with theta*, with the input coding ``coding``."""
+    return Side("mdc-san", {"coding": coding, "neuron": "dn", "theta": list(THETA_STAR)})
+
+
 #: Fig. 6's claim, whose two configurations ``mdcsan report`` also plots alone.
 FIG6_CLAIM = "Fig. 6, DN above LIF (C_pop)"
 #: What that figure compares, its title: the comparison, not the claim's verdict.
 FIG6_COMPARISON = "Fig. 6, MDC-SAN (C_pop) with dynamic against LIF neurons"
 
 #: MDC-SAN as the paper trains it: population coding (C_pop) and dynamic neurons with theta*.
-MDC_SAN = Side("mdc-san", {"coding": "pop", "neuron": "dn"})
+MDC_SAN = mdc_san("pop")
+
+#: Fig. 4's input codings of MDC-SAN (dynamic neurons, theta*): C_pop, C_pop + C_det, C_pop +
+#: C_uni, C_pop + C_poi and the rate coding alone, C_poi.
+FIG4_CODINGS = ("pop", "pop-det", "pop-uni", "pop-poi", "poi")
+#: The population codings followed by a rate coding (spikes at the input): Fig. 4's third claim.
+FIG4_RATE_CODINGS = ("pop-det", "pop-uni", "pop-poi")
+#: Fig. 4's three claims (Results, "the impact of various input coding methods"): C_poi "far
+#: inferior to population coding-based methods", "C_pop achieved the best performance", and "the
+#: other three population coding-based methods had little difference in performance".
+FIG4_CLAIMS = ("Fig. 4, C_poi below each population coding", "Fig. 4, C_pop above each other coding",
+               "Fig. 4, C_pop + rate codings alike")
+#: What ``mdcsan report``'s Fig. 4 figure compares, its title.
+FIG4_COMPARISON = "Fig. 4, MDC-SAN (DN, theta*) with its input codings"
+
+#: Fig. 5's generalisation claim (the paper's Fig. 6 text: "the dynamic parameters of DNs learned
+#: from a task could be generalized to other similar tasks"): MDC-SAN (C_pop) with a theta of
+#: ``--dn-theta`` not below the same actor with theta*.
+FIG5_CLAIM = "Fig. 5, learned theta not below theta* (C_pop)"
 
 #: The configurations the published actors were, where narrower than any of ours of that actor:
-#: both sources' MDC-SAN has C_pop and dynamic neurons, so no ``mdc-san --neuron lif`` is set
-#: beside its numbers.
+#: both sources' MDC-SAN has C_pop and dynamic neurons with theta*, so no ``mdc-san --neuron lif``
+#: nor ``--dn-theta`` cell is set beside its numbers.
 AS_PUBLISHED: Mapping[str, Side] = {"mdc-san": MDC_SAN}
 
 #: The paper's orderings: MDC-SAN above Pop-DAN above DAN (Fig. 3, Table 1; so MDC-SAN above DAN,
-#: its headline, checked on its own too; every reading of Pop-DAN's output units is a Pop-DAN); the
-#: dynamic neuron above LIF with the coding fixed to C_pop (Fig. 6: the same spiking actor, only its
-#: neurons differ); and MDC-SAN above PopSAN's LIF actor (``lif-san``, any coding), a baseline the
-#: paper does not show, labelled as such.
+#: its headline, checked on its own too; every reading of Pop-DAN's output units is a Pop-DAN);
+#: Fig. 4's first two claims, C_poi below each of the four population codings and C_pop above each
+#: of the other four (only the coding differs); a learned theta not below theta* (Fig. 5, only theta
+#: differs); the dynamic neuron above LIF with the coding fixed to C_pop (Fig. 6: the same spiking
+#: actor, only its neurons differ); and MDC-SAN above PopSAN's LIF actor (``lif-san``, any coding),
+#: a baseline the paper does not show, labelled as such.
 PAPER_ORDERINGS: tuple[Ordering, ...] = (
     Ordering(MDC_SAN, Side("pop-dan"), "Fig. 3, Table 1"),
     Ordering(Side("pop-dan"), Side("dan"), "Fig. 3, Table 1"),
     Ordering(MDC_SAN, Side("dan"), "Fig. 3, Table 1"),
+    *(Ordering(mdc_san(c), mdc_san("poi"), FIG4_CLAIMS[0], varies=("coding",)) for c in FIG4_CODINGS[:-1]),
+    *(Ordering(MDC_SAN, mdc_san(c), FIG4_CLAIMS[1], varies=("coding",)) for c in FIG4_CODINGS[1:]),
+    Ordering(Side("mdc-san", {"coding": "pop", "neuron": "dn"}), MDC_SAN, FIG5_CLAIM, varies=("theta",)),
     Ordering(MDC_SAN, Side("mdc-san", {"coding": "pop", "neuron": "lif"}), FIG6_CLAIM, varies=("neuron",)),
     Ordering(MDC_SAN, Side("lif-san"), "not in the paper: MDC-SAN above PopSAN's LIF actor"),
 )
+
+#: The paper's claims of configurations alike: Fig. 4's third, the three population codings
+#: followed by a rate coding pairwise (only the coding differs).
+PAPER_ALIKE: tuple[Alike, ...] = tuple(
+    Alike(mdc_san(a), mdc_san(b), FIG4_CLAIMS[2], varies=("coding",))
+    for i, a in enumerate(FIG4_RATE_CODINGS) for b in FIG4_RATE_CODINGS[i + 1:])
 
 
 def task_family(task: str) -> str:
@@ -181,6 +234,27 @@ def ordering_verdict(higher: Mapping[str, Any], lower: Mapping[str, Any]) -> dic
     return {"table_1": table_1, "final": final}
 
 
+def alike_verdict(first: Mapping[str, Any], second: Mapping[str, Any]) -> dict[str, str]:
+    """Whether two table rows perform alike: ``"table_1"`` says how far apart their Table 1 numbers
+    are, as a share of the larger in magnitude (``"3.1% apart"``: a point estimate, with no interval
+    to tell little from much); ``"final"`` reads their final-return intervals: ``"holds, intervals
+    overlap"`` (no difference found) or ``"does not hold, intervals apart"``. A missing number gives
+    ``"no data"``."""
+    a, b = first["max_avg_return"], second["max_avg_return"]
+    if math.isnan(a) or math.isnan(b):
+        table_1 = "no data"
+    else:
+        scale = max(abs(a), abs(b))
+        table_1 = f"{abs(a - b) / scale if scale else 0.0:.1%} apart"
+    if math.isnan(first["final_iqm"]) or math.isnan(second["final_iqm"]):
+        final = "no data"
+    elif first["final_ci_low"] > second["final_ci_high"] or first["final_ci_high"] < second["final_ci_low"]:
+        final = "does not hold, intervals apart"
+    else:
+        final = "holds, intervals overlap"
+    return {"table_1": table_1, "final": final}
+
+
 def orderings(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Every :data:`PAPER_ORDERINGS` claim that ``rows`` (``make_report``'s) can test: per task,
     each pair of configurations the claim compares (:meth:`Ordering.pairs`) that were trained with
@@ -188,14 +262,28 @@ def orderings(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     (``final_step_max``), so that only the actor differs. Each with :func:`ordering_verdict`'s keys
     and ``task``, ``higher``, ``lower`` (configuration labels), ``claim`` (where the paper makes it)
     and ``rule`` (the index of the claim's :class:`Ordering` in :data:`PAPER_ORDERINGS`)."""
+    return [{"task": task, "higher": a["configuration"], "lower": b["configuration"], "claim": claim.claim,
+             "rule": rule, **ordering_verdict(a, b)} for task, rule, claim, a, b in _pairs(rows, PAPER_ORDERINGS)]
+
+
+def alike(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every :data:`PAPER_ALIKE` claim that ``rows`` can test, on the pairs :func:`orderings` would
+    compare: each with :func:`alike_verdict`'s keys and ``task``, ``first``, ``second``
+    (configuration labels) and ``claim``."""
+    return [{"task": task, "first": a["configuration"], "second": b["configuration"], "claim": claim.claim,
+             **alike_verdict(a, b)} for task, _, claim, a, b in _pairs(rows, PAPER_ALIKE)]
+
+
+def _pairs(rows: list[dict[str, Any]], claims: Sequence[Ordering | Alike]) -> list[tuple[Any, ...]]:
+    """``(task, index of the claim, claim, row, row)`` for each claim's pairs of two distinct
+    comparable rows of a task: tasks in the rows' order, then claims, then rows."""
     out = []
     for task in dict.fromkeys(r["task"] for r in rows):
         of_task = [r for r in rows if r["task"] == task]
-        for rule, claim in enumerate(PAPER_ORDERINGS):
-            for hi in of_task:
-                for lo in (r for r in of_task if claim.pairs(hi, r) and _comparable(r, hi)):
-                    out.append({"task": task, "higher": hi["configuration"], "lower": lo["configuration"],
-                                "claim": claim.claim, "rule": rule, **ordering_verdict(hi, lo)})
+        for rule, claim in enumerate(claims):
+            for a in of_task:
+                out += [(task, rule, claim, a, b) for b in of_task
+                        if b is not a and claim.pairs(a, b) and _comparable(a, b)]
     return out
 
 

@@ -11,9 +11,11 @@ maximum of the raw (unsmoothed) seed average; the final return of a seed is its 
 evaluation, summarised by the IQM over seeds with a 95% percentile-bootstrap interval.
 Below Table 1, ``table.md`` sets our rows beside the published tables (the paper's Table 1 and an
 independent re-run, :mod:`mdcsan.analysis.published`), checks the paper's orderings (MDC-SAN
-above Pop-DAN above DAN, DN above LIF) task by task on the rows present, and gives Agarwal et
-al.'s statistics (:mod:`mdcsan.analysis.aggregate`): each ordering's probability of improvement,
-and across tasks the IQM of the final returns normalised by DAN's, with performance profiles.
+above Pop-DAN above DAN; Fig. 4's C_poi below and C_pop above the other codings; a learned theta
+not below theta*; DN above LIF) and Fig. 4's codings claimed alike task by task on the rows
+present, and gives Agarwal et al.'s statistics (:mod:`mdcsan.analysis.aggregate`): each
+claim's probability of improvement, and across tasks the IQM of the final returns normalised by
+DAN's, with performance profiles.
 ``until`` (``--until``) keeps only the evaluations at steps up to it, so that runs of different
 lengths compare at one budget (the first 100k steps of a 300k run beside 100k runs): every number,
 the energy table's firing rates included, is then what a run stopped at that step would give.
@@ -158,9 +160,12 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
     published numbers beside ours and the paper's orderings checked, where the runs' actors and
     tasks have them), ``table.csv`` (Table 1) and, for each task with both of Fig. 6's
     configurations (MDC-SAN with dynamic and with LIF neurons, C_pop), their curves alone
-    (``fig6_TASK.png``) into ``out``; for each task with spiking runs, their firing rates per layer
-    over training (``rates_TASK.csv``, ``rates_TASK.png``). Where the paper's orderings are
-    checked, their probabilities of improvement (``improvement.csv``); where two tasks or more
+    (``fig6_TASK.png``), and for each task with two or more of Fig. 4's codings of MDC-SAN, their
+    curves beside their Table 1 numbers and final IQMs (``fig4_TASK.png``) into ``out``; for each
+    task with spiking runs, their firing rates per layer over training (``rates_TASK.csv``,
+    ``rates_TASK.png``). Where the paper's orderings are checked, their probabilities of
+    improvement (``improvement.csv``); where Fig. 4's codings claimed alike are, their verdicts
+    and probabilities of improvement (``alike.csv``); where two tasks or more
     have DAN and another configuration at its budget, the IQM of the final returns normalised by
     DAN's (``aggregate.csv``) and the performance profiles (``profiles.csv``, ``profiles.png``).
 
@@ -171,12 +176,13 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
         until: when given, only the evaluations (and firing rates) at steps up to it count.
 
     Returns:
-        ``{"figures": {task: path}, "fig6": {task: path}, "rates": {task: figure path}, "table_md": path,
-        "table_csv": path,
+        ``{"figures": {task: path}, "fig6": {task: path}, "fig4": {task: path}, "rates": {task: figure path},
+        "table_md": path, "table_csv": path,
         "rows": [table row dicts],
-        "energy": [paths], "improvement": path or None, "aggregate": [paths]}``; the energy table and
-        figure (``mdcsan energy``) of every spiking run whose evaluations recorded firing rates; the
-        aggregate's CSVs and figure, none where fewer than two tasks have DAN and another configuration.
+        "energy": [paths], "improvement": path or None, "alike": path or None, "aggregate": [paths]}``;
+        the energy table and figure (``mdcsan energy``) of every spiking run whose evaluations
+        recorded firing rates; the aggregate's CSVs and figure, none where fewer than two tasks
+        have DAN and another configuration.
     """
     if smooth < 1:
         raise UserError(f"--smooth must be at least 1 (1 means no smoothing), got {smooth}")
@@ -196,7 +202,7 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
 
     rows = [_table_row(task, label, runs) for (task, label), runs in groups.items()]
     colours = _colours(sorted({label for _, label in groups}, key=_configuration_order))
-    figures, neuron_figures, rate_figures = {}, {}, {}
+    figures, neuron_figures, coding_figures, rate_figures = {}, {}, {}, {}
     # the folders of each configuration whose evaluations recorded firing rates (spiking runs)
     spiking = {key: [r.path for r in runs if _has_firing_rates(r.path)] for key, runs in groups.items()}
     for task in sorted({task for task, _ in groups}):
@@ -214,19 +220,29 @@ def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
             pair = [label for label in task_groups if label in fig6]
             neuron_figures[task] = _plot_task(task, [(published.FIG6_COMPARISON, pair)], task_groups, colours,
                                               smooth, out / f"fig6_{_file_safe(task)}.png")
+        of_task = [r for r in rows if r["task"] == task]
+        codings = fig4_configurations(of_task)
+        if codings:
+            coding_figures[task] = _plot_fig4(task, codings, task_groups, {r["configuration"]: r for r in of_task},
+                                              colours, smooth, out / f"fig4_{_file_safe(task)}.png")
     table_csv = out / "table.csv"
     table_md = out / "table.md"
     _write_csv(rows, table_csv)
     improvement = aggregate.improvement_rows(rows, N_BOOT)
+    alike = aggregate.alike_rows(rows, N_BOOT)
     agg = aggregate.aggregate(rows)
     scored = aggregate.aggregate_rows(agg, N_BOOT) if agg is not None else []
-    table_md.write_text(_markdown(rows) + _improvement_markdown(improvement) + _aggregate_markdown(agg, scored))
-    written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "rates": rate_figures,
-                               "table_md": table_md, "table_csv": table_csv, "rows": rows, "improvement": None,
-                               "aggregate": []}
+    table_md.write_text(_markdown(rows) + _improvement_markdown(improvement) + _alike_markdown(rows, alike)
+                        + _aggregate_markdown(agg, scored))
+    written: dict[str, Any] = {"figures": figures, "fig6": neuron_figures, "fig4": coding_figures,
+                               "rates": rate_figures, "table_md": table_md, "table_csv": table_csv, "rows": rows,
+                               "improvement": None, "alike": None, "aggregate": []}
     if improvement:
         written["improvement"] = out / "improvement.csv"
         write_rows(improvement, aggregate.IMPROVEMENT_COLUMNS, written["improvement"])
+    if alike:
+        written["alike"] = out / "alike.csv"
+        write_rows(alike, aggregate.ALIKE_COLUMNS, written["alike"])
     if agg is not None:
         profile = aggregate.profile_rows(agg, aggregate.profile_taus(agg), N_BOOT)
         paths = [out / "aggregate.csv", out / "profiles.csv", out / "profiles.png"]
@@ -283,7 +299,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Learning curves per task (mean over seeds with a band of half a standard deviation) and "
         "the paper's Table 1 (max over evaluations of the seed-averaged return, with the final return's IQM and "
         "95% bootstrap CI), set beside the paper's Table 1 and an independent re-run (both at 1M steps), with the "
-        "paper's orderings (MDC-SAN above Pop-DAN above DAN, DN above LIF) checked task by task, each with its "
+        "paper's claims (MDC-SAN above Pop-DAN above DAN; Fig. 4's input codings, with a figure per task; a "
+        "learned theta not below theta*; DN above LIF) checked task by task, each with its "
         "probability of improvement, and across tasks the final returns normalised by DAN's (IQM and performance "
         "profiles; Agarwal et al., NeurIPS 2021); for spiking runs, their firing rates per layer over training and "
         "their energy per action. Folders of the same task and configuration are merged.",
@@ -304,7 +321,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan report`` from parsed arguments; prints what it wrote."""
     written = make_report(args.run_dirs, args.out, args.smooth, args.until)
-    for path in [*written["figures"].values(), *written["rates"].values()]:
+    for path in [*written["figures"].values(), *written["fig4"].values(), *written["fig6"].values(),
+                 *written["rates"].values()]:
         print(path)
     print(written["table_md"])
     print(written["table_csv"])
@@ -411,6 +429,59 @@ def curve_panels(labels: list[str]) -> list[tuple[str, list[str]]]:
     return panels
 
 
+def fig4_configurations(rows: list[dict[str, Any]]) -> list[str]:
+    """The configurations of one task's rows (``make_report``'s) that Fig. 4's claims compare, in
+    the order of their codings in :data:`~mdcsan.analysis.published.FIG4_CODINGS`: MDC-SAN with
+    dynamic neurons and theta*, its codings differing alone. Empty where fewer than two of them
+    are comparable (the same conventions, last evaluated at the same step)."""
+    labels = {label for c in published.orderings(rows) if c["claim"] in published.FIG4_CLAIMS
+              for label in (c["higher"], c["lower"])}
+    labels |= {label for c in published.alike(rows) if c["claim"] in published.FIG4_CLAIMS
+               for label in (c["first"], c["second"])}
+    coding = {r["configuration"]: r["options"]["coding"] for r in rows if r["configuration"] in labels}
+    return sorted(labels, key=lambda label: (published.FIG4_CODINGS.index(coding[label]), label))
+
+
+def _plot_fig4(task: str, labels: list[str], groups: dict[str, list[Run]], rows: dict[str, dict[str, Any]],
+               colours: dict[str, Any], width: int, path: Path) -> Path:
+    """Fig. 4 on one task: the codings' curves (left, as :func:`_plot_task` draws them) and, coding
+    by coding on the same returns axis (right), its Table 1 number beside its final-return IQM with
+    the 95% interval."""
+    fig = Figure(figsize=(13.0, 4.8), dpi=120)
+    curves, stats = fig.subplots(1, 2, sharey=True, gridspec_kw={"width_ratios": (3, 2)})
+    for label in labels:
+        _draw_curve(curves, label, groups[label], colours[label], width, band=True)
+    curves.set_title("learning curves", fontsize=10)
+    curves.set_xlabel("environment steps")
+    curves.set_ylabel("evaluation return (mean over episodes)")
+    curves.xaxis.set_major_formatter(FuncFormatter(_format_steps))
+    curves.legend(loc="best", fontsize=8, frameon=False)
+    for i, label in enumerate(labels):
+        row = rows[label]
+        stats.plot([i - 0.15], [row["max_avg_return"]], marker="D", ls="none", color=colours[label])
+        stats.errorbar([i + 0.15], [row["final_iqm"]], yerr=[[row["final_iqm"] - row["final_ci_low"]],
+                                                             [row["final_ci_high"] - row["final_iqm"]]],
+                       fmt="o", color=colours[label], capsize=4)
+    stats.set_xticks(range(len(labels)), [rows[label]["options"]["coding"] for label in labels])
+    stats.set_xlim(-0.6, len(labels) - 0.4)
+    stats.set_title("Table 1 statistic and final return", fontsize=10)
+    stats.set_xlabel("input coding")
+    stats.yaxis.set_tick_params(labelleft=True)
+    stats.legend([Line2D([], [], marker="D", ls="none", color="0.3"),
+                  Line2D([], [], marker="o", ls="none", color="0.3")],
+                 ["Table 1: max avg return", "final return IQM, 95% CI"], loc="best", fontsize=8, frameon=False)
+    for ax in (curves, stats):
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{task}: {published.FIG4_COMPARISON}")
+    _caption(fig, f"Curves: mean over the seeds evaluated at each step, band ±½ std over those seeds, "
+             f"{_smoothing(width)}. "
+             "Right: the maximum over evaluations of the seed-averaged return (diamond) and the interquartile mean "
+             "of the seeds' final returns with its 95% bootstrap interval (dot and bar).", 12.0)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.savefig(path)
+    return path
+
+
 def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str, list[Run]],
                colours: dict[str, Any], width: int, path: Path) -> Path:
     """One panel per ``(title, labels)`` of ``panels``, sharing their axes; in every panel after a
@@ -441,14 +512,17 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
         ax.set_axis_off()
     if len(panels) > 1:
         fig.suptitle(task)
-    smoothing = (f"centred moving average over {width} evaluations, fewer near the ends" if width > 1
-                 else "not smoothed")
     reference = "; dashed: Fig. 3's actors again, for reference" if fig3 else ""
     _caption(fig, f"Line: mean over the seeds evaluated at each step; band: ±½ std over those seeds{reference}; "
-             f"{smoothing}.", 7.0 * ncols)
+             f"{_smoothing(width)}.", 7.0 * ncols)
     fig.tight_layout(rect=(0, 0.05 if ncols == 1 else 0.02, 1, 1))
     fig.savefig(path)
     return path
+
+
+def _smoothing(width: int) -> str:
+    """How the curves are smoothed, for a caption."""
+    return f"centred moving average over {width} evaluations, fewer near the ends" if width > 1 else "not smoothed"
 
 
 def _draw_curve(ax: Any, label: str, runs: list[Run], colour: Any, width: int, band: bool) -> None:
@@ -647,9 +721,7 @@ def _orderings_markdown(rows: list[dict[str, Any]]) -> list[str]:
         hi, lo = by_label[(c["task"], c["higher"])], by_label[(c["task"], c["lower"])]
         table_1 = f"{c['table_1']}: {_fmt(hi['max_avg_return'])} vs {_fmt(lo['max_avg_return'])}"
         final = f"{c['final']}: {_fmt_final(hi)} vs {_fmt_final(lo)}"
-        higher, lower = c["higher"], c["lower"]
-        if hi["n_seeds"] != lo["n_seeds"]:
-            higher, lower = f"{higher}, {_seeds(hi['n_seeds'])}", f"{lower}, {_seeds(lo['n_seeds'])}"
+        higher, lower = _sides(c["higher"], c["lower"], hi["n_seeds"], lo["n_seeds"])
         lines.append(f"| {c['task']} | {c['claim']} | {higher} | {lower} | {table_1} | {final} |")
     return lines
 
@@ -673,12 +745,44 @@ def _improvement_markdown(improvement: list[dict[str, Any]]) -> str:
         "| --- | --- | --- | --- | ---: | --- |",
     ]
     for r in improvement:
-        higher, lower = r["higher"], r["lower"]
-        if r["higher_seeds"] != r["lower_seeds"]:
-            higher, lower = f"{higher}, {_seeds(r['higher_seeds'])}", f"{lower}, {_seeds(r['lower_seeds'])}"
+        higher, lower = _sides(r["higher"], r["lower"], r["higher_seeds"], r["lower_seeds"])
         lines.append(f"| {r['claim']} | {r['task']} | {higher} | {lower} | {_fmt_p(r['p_improvement'])} "
                      f"[{_fmt_p(r['p_ci_low'])}, {_fmt_p(r['p_ci_high'])}] | {r['higher_mujoco']}; "
                      f"{r['lower_mujoco']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _alike_markdown(rows: list[dict[str, Any]], alike: list[dict[str, Any]]) -> str:
+    """The section of the configurations claimed alike, pair by pair (Fig. 4's third claim; "" for
+    no pair), from :func:`mdcsan.analysis.aggregate.alike_rows`."""
+    if not alike:
+        return ""
+    by_label = {(r["task"], r["configuration"]): r for r in rows}
+    lines = [
+        "",
+        "## Fig. 4: the population codings with rate coding, pairwise",
+        "",
+        ("Fig. 4's third claim, that the three population codings followed by a rate coding (`pop-det`, `pop-uni`, "
+         "`pop-poi`) had \"little difference in performance\", pair by pair, between configurations compared as "
+         "the orderings are. On Table 1's number, how far apart the two are, as a share of the larger: a point "
+         "estimate, which cannot tell a little difference from a large one. On the final return's IQM, the claim "
+         "**holds** where the two 95% intervals overlap (no difference found; with few seeds the intervals are "
+         "wide, and an overlap does not show the two equal) and **does not hold** where they are apart. "
+         "**P(first > second)**, as in the probability of improvement above: an interval that leaves out 0.5 finds "
+         "one ahead on the seeds' ranks."),
+        "",
+        "| task | claim | first | second | Table 1: max avg return | final return IQM [95% CI] "
+        "| P(first > second) [95% CI] | MuJoCo: first; second |",
+        "| --- | --- | --- | --- | --- | --- | ---: | --- |",
+    ]
+    for c in alike:
+        a, b = by_label[(c["task"], c["first"])], by_label[(c["task"], c["second"])]
+        first, second = _sides(c["first"], c["second"], c["first_seeds"], c["second_seeds"])
+        lines.append(f"| {c['task']} | {c['claim']} | {first} | {second} "
+                     f"| {c['table_1']}: {_fmt(a['max_avg_return'])} vs {_fmt(b['max_avg_return'])} "
+                     f"| {c['final']}: {_fmt_final(a)} vs {_fmt_final(b)} "
+                     f"| {_fmt_p(c['p_improvement'])} [{_fmt_p(c['p_ci_low'])}, {_fmt_p(c['p_ci_high'])}] "
+                     f"| {c['first_mujoco']}; {c['second_mujoco']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -717,6 +821,11 @@ def _aggregate_markdown(agg: aggregate.Aggregate | None, scored: list[dict[str, 
 def _fmt_p(value: float) -> str:
     """A probability, a fraction or a normalised score, to two decimals."""
     return "–" if math.isnan(value) else f"{value:.2f}"
+
+
+def _sides(a: str, b: str, n_a: int, n_b: int) -> tuple[str, str]:
+    """Two compared configurations' labels, each with its seed count where the counts differ."""
+    return (a, b) if n_a == n_b else (f"{a}, {_seeds(n_a)}", f"{b}, {_seeds(n_b)}")
 
 
 def _seeds(n: int) -> str:
