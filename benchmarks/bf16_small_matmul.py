@@ -71,8 +71,8 @@ def update_ms(actor: str, seeds: int, rounds: int) -> dict[str, float]:
                     if isinstance(m, EnsembleLinear):
                         m.bf16_min_macs = min_macs
         for _ in range(400):
-            a, _ = tr.act()
-            tr.env_step(a)
+            a, _ = tr.collect.act(tr.acting, tr.step)
+            tr.collect.step(a, tr.step + 1)
             tr.step += 1
         for _ in range(30):
             tr.td3.update(tr.replay.sample(100))
