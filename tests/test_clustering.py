@@ -8,6 +8,7 @@ import pytest
 from mdcsan.analysis.clustering import (
     cluster_thetas,
     load_theta,
+    plot_cluster_choices,
     plot_thetas,
     write_theta_json,
 )
@@ -80,3 +81,16 @@ def test_plot_thetas_writes_fig5(tmp_path):
     x = np.concatenate([planted(200, OTHER, seed=1), planted(300, THETA_STAR, seed=2)])
     path = plot_thetas(x, cluster_thetas(x, k=2), tmp_path / "fig5_thetas.png")
     assert path.read_bytes()[:8] == PNG_MAGIC and path.stat().st_size > 20_000
+    start = np.random.default_rng(3).uniform(-0.5, 0.9, size=x.shape)
+    with_start = plot_thetas(x, cluster_thetas(x, k=2), tmp_path / "with_start.png", start)
+    assert with_start.read_bytes()[:8] == PNG_MAGIC and with_start.stat().st_size > path.stat().st_size
+    choices = plot_cluster_choices(x, [cluster_thetas(x, k) for k in (1, 2, 3)], tmp_path / "k.png")
+    assert choices.read_bytes()[:8] == PNG_MAGIC and choices.stat().st_size > 20_000
+
+
+def test_theta_json_keeps_what_was_clustered(tmp_path):
+    about = {"step": 300000, "runs": [{"run": "a/run", "seeds": [0, 1, 2]}], "start_mean": [-0.15, 0.55, 0.0, 0.2]}
+    path = write_theta_json(tmp_path / "theta.json", cluster_thetas(planted(), k=1), about)
+    doc = json.loads(path.read_text())
+    assert {k: doc[k] for k in about} == about and doc["k"] == 1
+    assert load_theta(path) == tuple(doc["theta"])

@@ -39,6 +39,7 @@ def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
     for name in ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv", "checkpoint.pt", "log.txt",
                  "policies/seed_3.pt", "policies/seed_5.pt"):
         assert (run_dir / name).exists(), name
+    assert not (run_dir / "thetas.csv").exists(), "only learnable dynamic neurons log their parameters"
     config = json.loads((run_dir / "config.json").read_text())
     assert config["env"] == env_id and config["actor"] == actor and config["seeds"] == [3, 5]
     assert {"torch", "gymnasium", "mujoco", "mdcsan"} <= set(config["versions"])

@@ -29,7 +29,7 @@ from .coding import (
     voltage_readout,
 )
 from .ensemble import EnsembleLinear, EnsembleMLP, normal_, seed_generators, uniform_
-from .neurons import NEURONS, THETA_STAR, recurrent_input, run_layer_fast
+from .neurons import NEURONS, THETA_STAR, LearnableDN, recurrent_input, run_layer_fast
 
 
 class Actor(nn.Module, abc.ABC):
@@ -80,6 +80,12 @@ class Actor(nn.Module, abc.ABC):
         if plain:
             return a[0], {k: r[0] for k, r in stats.items()}
         return a, stats
+
+    def learnable_thetas(self) -> dict[str, Tensor]:
+        """The trainable dynamic-neuron parameters per spiking layer, ``{layer: theta_param}``
+        with ``theta_param [E, 4, N]`` (seed; theta_v, theta_u, theta_r, theta_s; neuron), from the
+        first hidden layer to the output; empty for an actor without learnable neurons."""
+        return {}
 
     @abc.abstractmethod
     def pre_action(self, obs: Tensor,
@@ -334,6 +340,10 @@ class SpikingActor(Actor):
         # drawn after every other parameter, so an actor without connections keeps its draws
         self.intra = None if connections == "none" else IntraLayer(connections, act_dim, out_pop_size, gens)
 
+    def learnable_thetas(self) -> dict[str, Tensor]:
+        return {name: n.theta_param for name, n in zip(self.layer_names, self.neurons, strict=True)
+                if isinstance(n, LearnableDN)}
+
     @property
     def feeds_back(self) -> bool:
         """Whether output spikes are fed back through intra-layer weights (not just a bias)."""
@@ -513,6 +523,13 @@ def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, se
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)} for actor {name!r}; allowed: {', '.join(sorted(allowed))}")
     return cls(obs_dim, act_dim, act_limit, tuple(seeds), **options)
+
+
+def initial_actor(actor: Actor) -> Actor:
+    """A new actor of ``actor``'s configuration and seeds: exactly the parameters its training
+    started from (each is fixed or drawn from its seed's own generator,
+    :func:`~mdcsan.ensemble.seed_generators`, so a policy's one-seed actor gets its seed's start)."""
+    return make_actor(actor.name, actor.obs_dim, actor.act_dim, actor.act_limit, actor.seeds, **actor.options)
 
 
 def select_member(actor: Actor, k: int) -> Actor:

@@ -15,11 +15,15 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+#: The names of the dynamic-neuron parameters, in the order of a theta's axis.
+THETA_PARAMETERS = ("theta_v", "theta_u", "theta_r", "theta_s")
 #: Dynamic-neuron parameters (theta_v, theta_u, theta_r, theta_s) pre-learned on Ant in the paper.
 THETA_STAR: tuple[float, float, float, float] = (-0.172, 0.529, 0.021, 0.132)
 
-#: Ranges of the uniform random initialisation of the learnable DN, per parameter. They bracket
-#: theta* widely, keep theta_u > 0 (U decays) and theta_s >= 0 (a spike raises U).
+#: Ranges of the uniform random initialisation of the learnable DN, per parameter (keys: the
+#: :data:`THETA_PARAMETERS` in order): our reading of the paper's "We randomly initialize the
+#: dynamic parameters". They bracket theta* widely, keep theta_u > 0 (U decays) and theta_s >= 0 (a
+#: spike raises U); their midpoints lie within 0.03 of theta* but for theta_s (0.2 against 0.132).
 LEARNABLE_THETA_INIT: dict[str, tuple[float, float]] = {
     "theta_v": (-0.5, 0.2),
     "theta_u": (0.2, 0.9),

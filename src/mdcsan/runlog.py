@@ -1,5 +1,5 @@
-"""The logs of a run folder: evaluations.csv, firing_rates.csv, progress.csv, log.txt and,
-when asked for, TensorBoard events.
+"""The logs of a run folder: evaluations.csv, firing_rates.csv, progress.csv, log.txt, for
+learnable dynamic neurons thetas.csv, and, when asked for, TensorBoard events.
 
 Rows of the CSV logs written after the last checkpoint are dropped on resume and written again
 (:meth:`RunLogs.truncate_after`); the progress log's partial sums since its last row are part of
@@ -9,16 +9,35 @@ the checkpoint (:meth:`RunLogs.state_dict`).
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from .errors import UserError
-from .runs import EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, CsvLog
+from .neurons import THETA_PARAMETERS
+from .runs import EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, THETA_FIELDS, CsvLog
 
 #: The per-seed metrics of a progress.csv row besides seed, step and steps/s, averaged over the row's steps.
 LOGGED_METRICS = ("critic_loss", "actor_loss", "q_mean", "fr_output", "act_saturated", "obs_clipped")
+
+
+def theta_rows(step: int, seeds: Sequence[int], thetas: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    """The rows of ``thetas.csv`` (:data:`~mdcsan.runs.THETA_FIELDS`) for one step: per seed, layer
+    and parameter, the number of neurons, the mean and the quartiles (linear interpolation) over
+    the layer's neurons. ``thetas``: ``{layer: [E, 4, N]}``, member k being seed ``seeds[k]``."""
+    rows = []
+    for layer, values in thetas.items():
+        x = np.asarray(values, dtype=np.float64)
+        q1, median, q3 = np.percentile(x, (25, 50, 75), axis=-1)  # each [E, 4]
+        mean = x.mean(axis=-1)
+        rows += [{"seed": s, "step": step, "layer": layer, "parameter": name, "n": x.shape[-1],
+                  "mean": float(mean[k, i]), "q1": float(q1[k, i]), "median": float(median[k, i]),
+                  "q3": float(q3[k, i])}
+                 for k, s in enumerate(seeds) for i, name in enumerate(THETA_PARAMETERS)]
+    return rows
 
 
 class RunLogs:
@@ -29,6 +48,8 @@ class RunLogs:
         self.evaluations = CsvLog(self.run_dir / "evaluations.csv", EVAL_FIELDS)
         self.rates = CsvLog(self.run_dir / "firing_rates.csv", RATE_FIELDS)
         self.progress = CsvLog(self.run_dir / "progress.csv", PROGRESS_FIELDS)
+        # created at its first write: only runs of learnable dynamic neurons have one
+        self.thetas = CsvLog(self.run_dir / "thetas.csv", THETA_FIELDS)
         self.writer: Any = None
         # partial sums of the progress log since its last row: per-seed metrics [E] and counts
         self.sums: dict[str, torch.Tensor] = {}
@@ -91,6 +112,12 @@ class RunLogs:
                 for layer, r in result["rates"].items():
                     self.writer.add_scalar(f"seed{s}/firing_rate_{layer}", r[k], step)
 
+    def write_thetas(self, step: int, thetas: Mapping[str, torch.Tensor]) -> None:
+        """Write the distribution of the learnable dynamic-neuron parameters at ``step``
+        (:func:`theta_rows`); ``thetas``: ``{layer: theta_param [E, 4, N]}``. Reads them only."""
+        self.thetas.create()
+        self.thetas.write(theta_rows(step, self.seeds, {k: v.detach().cpu().numpy() for k, v in thetas.items()}))
+
     def state_dict(self) -> dict[str, Any]:
         """The progress log's partial sums, for a checkpoint."""
         return {"progress_acc": {k: v.cpu() for k, v in self.sums.items()}, "progress_n": dict(self.counts)}
@@ -102,7 +129,7 @@ class RunLogs:
 
     def truncate_after(self, step: int) -> None:
         """Drop the CSV rows written after ``step`` (the last checkpoint's): they are written again."""
-        for log in (self.evaluations, self.rates, self.progress):
+        for log in (self.evaluations, self.rates, self.progress, self.thetas):
             log.truncate_after(step)
 
     def close(self) -> None:

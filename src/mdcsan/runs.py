@@ -6,6 +6,8 @@ Layout of a run folder::
                          started the run and each one that resumed it
     evaluations.csv      seed,step,return_mean,return_std,length_mean,wall_s
     firing_rates.csv     seed,step,layer,rate   (spiking actors, measured on evaluation episodes)
+    thetas.csv           seed,step,layer,parameter,n,mean,q1,median,q3   (learnable dynamic neurons:
+                         each theta's distribution over a layer's neurons at each evaluation)
     progress.csv         training losses, mean Q, steps per second, output firing rate
     checkpoint.pt        everything needed to resume exactly, but the replay contents
     replay/chunk_N.pt    the replay contents, saved incrementally: chunk N holds the slots written
@@ -42,6 +44,7 @@ from .replay import ReplayStore
 
 EVAL_FIELDS = ("seed", "step", "return_mean", "return_std", "length_mean", "wall_s")
 RATE_FIELDS = ("seed", "step", "layer", "rate")
+THETA_FIELDS = ("seed", "step", "layer", "parameter", "n", "mean", "q1", "median", "q3")
 PROGRESS_FIELDS = ("seed", "step", "critic_loss", "actor_loss", "q_mean", "steps_per_s", "fr_output", "act_saturated",
                    "obs_clipped")
 POLICY_FORMAT = "mdcsan-policy-1"
@@ -242,7 +245,8 @@ class ReplayChunks:
 
 
 #: The CSVs of a run folder (file name, header) that a run of several workers merges.
-RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS))
+RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS),
+            ("thetas.csv", THETA_FIELDS))
 
 
 def worker_dirs(run_dir: Path, workers: int) -> list[Path]:
@@ -274,6 +278,23 @@ def merge_worker_folders(run_dir: Path, blocks: Sequence[Path]) -> None:
 
 def policy_path(run_dir: Path, seed: int) -> Path:
     return Path(run_dir) / "policies" / f"seed_{seed}.pt"
+
+
+def last_evaluations(run_dir: Path) -> dict[int, dict[str, str]]:
+    """Each seed's last row of ``run_dir``'s ``evaluations.csv`` (:data:`EVAL_FIELDS`): the
+    evaluation its policy file was written at (empty without the file)."""
+    path = Path(run_dir) / "evaluations.csv"
+    last: dict[int, dict[str, str]] = {}
+    for row in read_csv(path) if path.is_file() else []:
+        seed = int(row["seed"])
+        if seed not in last or int(row["step"]) >= int(last[seed]["step"]):
+            last[seed] = row
+    return last
+
+
+def last_eval_steps(run_dir: Path) -> dict[int, int]:
+    """Each seed's last evaluation step in ``run_dir`` (:func:`last_evaluations`)."""
+    return {seed: int(row["step"]) for seed, row in last_evaluations(run_dir).items()}
 
 
 def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,

@@ -190,8 +190,12 @@ class Trainer:
         return result
 
     def record_evaluation(self, result: dict[str, Any]) -> None:
-        """Log an evaluation and write every seed's policy file."""
+        """Log an evaluation (and the learnable dynamic-neuron parameters' distribution, which
+        it only reads) and write every seed's policy file."""
         self.logs.write_evaluation(self.step, self.elapsed, result)
+        thetas = self.actor.learnable_thetas()
+        if thetas:
+            self.logs.write_thetas(self.step, thetas)
         self.last_eval = float(np.mean(result["return_mean"]))
         mean, var, spec = self.norm.mean.cpu().numpy(), self.norm.var.cpu().numpy(), self.collect.spec
         for k, s in enumerate(self.cfg.seeds):

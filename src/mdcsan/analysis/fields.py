@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from ..actors import Actor, make_actor
+from ..actors import Actor, initial_actor
 from ..coding import PopEncoder
 from ..errors import UserError
-from ..runs import load_policy, policy_seeds, read_csv
+from ..runs import last_eval_steps, load_policy, policy_seeds
 from .tables import aligned, write_rows
 
 #: A state is in a dimension's gap where every field of that dimension answers below this level.
@@ -62,8 +62,7 @@ def encoder_of(actor: Actor) -> PopEncoder:
 
 def start_encoder(actor: Actor) -> PopEncoder:
     """The encoder ``actor``'s run started from: that of a fresh actor of the same configuration."""
-    return encoder_of(make_actor(actor.name, actor.obs_dim, actor.act_dim, actor.act_limit, actor.seeds,
-                                 **actor.options))
+    return encoder_of(initial_actor(actor))
 
 
 def fields_of(encoder: PopEncoder) -> tuple[np.ndarray, np.ndarray]:
@@ -86,14 +85,6 @@ def gap(mu: np.ndarray, sigma: np.ndarray, clip: float, level: float = GAP_LEVEL
     return (a.max(axis=1) < level).mean(axis=1)
 
 
-def _last_steps(run_dir: Path) -> dict[int, int]:
-    path = run_dir / "evaluations.csv"
-    steps: dict[int, int] = {}
-    for row in read_csv(path) if path.is_file() else []:
-        steps[int(row["seed"])] = max(steps.get(int(row["seed"]), 0), int(row["step"]))
-    return steps
-
-
 def fields_tables(run_dirs: Sequence[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The per-seed summary rows (:data:`SUMMARY_COLUMNS`) and per-field rows (:data:`FIELD_COLUMNS`)
     of every seed's policy in ``run_dirs``; ``step`` is the seed's last evaluation (the one its
@@ -109,8 +100,8 @@ def fields_tables(run_dirs: Sequence[Path]) -> tuple[list[dict[str, Any]], list[
         seeds = policy_seeds(run_dir)
         if not seeds:
             raise UserError(f"{run_dir} holds no policies (policies/seed_K.pt): give a run folder that reached "
-                            "an evaluation (published run folders under results/ keep none)")
-        steps = _last_steps(run_dir)
+                            "an evaluation (results/README.md lists the published ones that keep theirs)")
+        steps = last_eval_steps(run_dir)
         for seed in seeds:
             policy = load_policy(run_dir, seed)
             mu, sigma = fields_of(encoder_of(policy.actor))
