@@ -59,7 +59,8 @@ def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
     capsys.readouterr()
     assert main(["eval", str(run_dir), "--episodes", "2"]) == 0
     out = capsys.readouterr().out
-    assert "return_mean" in out and out.count("\n") == 4
+    assert "return_mean" in out and out.count("\n") == 5
+    assert out.endswith("lengths as evaluations.csv at step 240, to the bit\n")
     policy = mdcsan.load_policy(run_dir, seed=5)
     env = make_env(env_id)
     obs, _ = env.reset(seed=0)
@@ -67,13 +68,11 @@ def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
     assert a.shape == env.action_space.shape
     assert np.all(a >= env.action_space.low) and np.all(a <= env.action_space.high)
     assert policy.act(np.stack([obs, obs])).shape == (2, *env.action_space.shape)
-    # the saved policy is the one evaluated at the last step: same returns from `eval` and the CSV,
-    # to float32 rounding (training acts for its seeds in one batch, `eval` for each alone; their
-    # kernels round differently on some CPUs: 3e-6 relative over Pendulum's 200 steps on an AMD EPYC)
-    saved = [float(r["return_mean"]) for r in evals if r["step"] == "240"]
-    again = mdcsan.evaluate.evaluate_run(run_dir, episodes=2)
-    if actor in ("dan", "pop-dan", "mdc-san", "lif-san"):
-        np.testing.assert_allclose([again[3]["return_mean"], again[5]["return_mean"]], saved, rtol=1e-4)
+    # the saved policy is the one evaluated at the last step, and `eval` evaluates it as training did
+    # (both seeds in one batch, the run's normalisation): the CSV's numbers to the bit
+    saved = [float(r[k]) for r in evals if r["step"] == "240" for k in ("return_mean", "return_std", "length_mean")]
+    again = mdcsan.evaluate.evaluate_run(run_dir)
+    assert [again[s][k] for s in (3, 5) for k in ("return_mean", "return_std", "length_mean")] == saved
 
 
 def test_same_command_twice_gives_identical_evaluations(tmp_path):

@@ -538,3 +538,17 @@ def select_member(actor: Actor, k: int) -> Actor:
     one = make_actor(actor.name, actor.obs_dim, actor.act_dim, actor.act_limit, (actor.seeds[k],), **actor.options)
     one.load_state_dict({n: p[k:k + 1].clone() for n, p in actor.state_dict().items()})
     return one
+
+
+def stack_members(actors: Sequence[Actor]) -> Actor:
+    """One actor whose member k holds ``actors[k]``'s parameters: the inverse of
+    :func:`select_member`, for actors of one configuration (every parameter's axis 0 is the seed
+    axis), so that seeds trained together are evaluated together again."""
+    first = actors[0]
+    if any(a.config != first.config for a in actors):
+        raise ValueError("stack_members needs actors of one configuration (name, sizes and options)")
+    seeds = [s for a in actors for s in a.seeds]
+    stacked = make_actor(first.name, first.obs_dim, first.act_dim, first.act_limit, seeds, **first.options)
+    states = [a.state_dict() for a in actors]
+    stacked.load_state_dict({n: torch.cat([s[n] for s in states]) for n in states[0]})
+    return stacked

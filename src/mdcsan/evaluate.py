@@ -2,25 +2,40 @@
 
 Episode k of every evaluation is reset with seed ``seed_base + k``: evaluation seeds do not depend
 on training, and every seed and evaluation point is judged on the same starting states.
+``mdcsan eval`` evaluates a run folder's saved policies as its training evaluated them
+(:func:`evaluate_run`), so the policies of its last evaluation give that row of
+``evaluations.csv`` again.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from torch import Tensor
 
-from .envs import make_env
+from .actors import stack_members
+from .config import from_record, read_record
+from .envs import make_env, to_bounds
 from .errors import UserError
-from .runs import Policy, load_policy, policy_seeds
+from .replay import RunningNorm
+from .runs import Policy, last_evaluations, load_policy, policy_seeds
+from .torch_ops import compile_static
 
 #: ``act(obs [E, n, obs_dim], active [E, n]) -> actions [E, n, act_dim]`` in the task's bounds.
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 #: ``act(obs [E, n, obs_dim], active [E, n]) -> (actions [E, n, act_dim], firing rates {layer: [E, n]})``.
 RatedActFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, dict[str, np.ndarray]]]
+#: An E-seed actor's forward pass: normalised observations ``[E, n, obs_dim]`` -> (actions in
+#: [-1, 1] ``[E, n, act_dim]``, firing rates ``{layer: [E, n]}``).
+Forward = Callable[[Tensor], tuple[Tensor, dict[str, Tensor]]]
+#: Episodes per evaluation of a folder that records none (an imported policy's).
+DEFAULT_EPISODES = 10
 
 
 class Evaluator:
@@ -94,31 +109,119 @@ def policies_act(policies: list[Policy]) -> ActFn:
     return act
 
 
-def evaluate_run(run_dir: Path, episodes: int = 10, seeds: list[int] | None = None,
-                 seed_base: int = 0) -> dict[int, dict[str, float]]:
-    """Evaluate the saved policies of a run folder; per seed, return mean/std and mean length."""
+def actor_act(forward: Forward, normalize: Callable[[Tensor], Tensor], act_low: np.ndarray, act_high: np.ndarray,
+              device: torch.device | str) -> RatedActFn:
+    """How an evaluation acts with an E-seed actor, in training and in ``mdcsan eval`` alike: raw
+    observations ``[E, n, obs_dim]`` as float32 on ``device``, ``normalize``, ``forward`` without
+    gradients, its actions mapped onto ``[act_low, act_high]`` and its firing rates."""
+    def act(obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        with torch.no_grad():
+            a, stats = forward(normalize(torch.as_tensor(obs, dtype=torch.float32, device=device)))
+        return to_bounds(a.cpu().numpy(), act_low, act_high), {k: r.cpu().numpy() for k, r in stats.items()}
+    return act
+
+
+def run_protocol(run_dir: Path) -> dict[str, Any]:
+    """How ``run_dir``'s training evaluated: ``seed_base`` (its ``eval_seed``), ``episodes``,
+    ``fused`` (whether its actor ran compiled) and ``blocks`` (the seeds it evaluated together: its
+    worker blocks, else all its seeds). A folder not trained by ``mdcsan train`` (an imported
+    policy's) gets seed base 0, :data:`DEFAULT_EPISODES` episodes, no compilation and one block."""
+    record = read_record(run_dir) if (Path(run_dir) / "config.json").is_file() else {}
+    if "total_steps" not in record:
+        return {"seed_base": 0, "episodes": DEFAULT_EPISODES, "fused": False,
+                "blocks": [record.get("seeds", policy_seeds(run_dir))]}
+    cfg = from_record(record)
+    return {"seed_base": cfg.eval_seed, "episodes": cfg.eval_episodes, "fused": cfg.use_fused(),
+            "blocks": record.get("worker_seeds") or [cfg.seeds]}
+
+
+def evaluate_block(policies: Sequence[Policy], episodes: int, seed_base: int, fused: bool) -> dict[str, Any]:
+    """Evaluate seeds trained together as their run evaluated them: one E-seed actor
+    (:func:`~mdcsan.actors.stack_members`) acting on every seed's episodes at once, observations
+    normalised by the run's statistics exactly as in training, on the CPU, the forward pass
+    compiled as the run's was (``fused``). Random input spikes are drawn from torch's generator
+    seeded with the first seed (training drew them from its running generator: such runs repeat
+    their numbers here, but not their training's). Returns :func:`evaluate_with_rates`'s result."""
+    first = policies[0]
+    actor = stack_members([p.actor for p in policies]).eval()
+    mean, var = (torch.as_tensor(np.stack([getattr(p, k) for p in policies])) for k in ("obs_mean", "obs_var"))
+    norm = RunningNorm.with_moments(mean, var, clip=first.clip, eps=first.eps, mode=first.obs_norm)
+    forward = compile_static(actor.forward_with_stats, "cpu") if fused else actor.forward_with_stats
+    evaluator = Evaluator(first.env_id, len(policies), episodes, seed_base)
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(first.seed)
+            return evaluate_with_rates(evaluator, actor_act(forward, norm.normalize, first.act_low, first.act_high,
+                                                            "cpu"))
+    finally:
+        evaluator.close()
+
+
+def evaluate_run(run_dir: Path, episodes: int | None = None, seeds: list[int] | None = None,
+                 seed_base: int | None = None, fused: bool | None = None) -> dict[int, dict[str, float]]:
+    """Evaluate the saved policies of a run folder as its training evaluated them
+    (:func:`run_protocol`, :func:`evaluate_block`): ``episodes``, ``seed_base`` and ``fused``
+    default to the run's, and each block of seeds trained together is evaluated whole (``seeds``:
+    report only these). On the kind of CPU and the PyTorch that trained it, the policies of a
+    run's last evaluation (with a deterministic input coding) give that evaluation's numbers in
+    ``evaluations.csv`` to the bit. Returns per seed ``return_mean``, ``return_std``,
+    ``length_mean``."""
     available = policy_seeds(run_dir)
     if not available:
         raise UserError(f"{run_dir} holds no policies: is it a run folder that reached an evaluation?")
-    seeds = available if seeds is None else seeds
-    policies = [load_policy(run_dir, s) for s in seeds]
-    evaluator = Evaluator(policies[0].env_id, len(policies), episodes, seed_base)
-    try:
-        stats = summarize(evaluator.run(policies_act(policies)))
-    finally:
-        evaluator.close()
-    return {s: {k: float(v[i]) for k, v in stats.items()} for i, s in enumerate(seeds)}
+    wanted = available if seeds is None else seeds
+    missing = sorted(set(wanted) - set(available))
+    if missing:
+        raise UserError(f"{run_dir} has no policy for seeds {missing}; seeds with policies: {available}")
+    protocol = run_protocol(run_dir)
+    blocks = [[s for s in block if s in available] for block in protocol["blocks"]]
+    blocks += [[s] for s in available if not any(s in block for block in blocks)]
+    results: dict[int, dict[str, float]] = {}
+    for block in blocks:
+        if not set(block) & set(wanted):
+            continue
+        stats = evaluate_block([load_policy(run_dir, s) for s in block], episodes or protocol["episodes"],
+                               protocol["seed_base"] if seed_base is None else seed_base,
+                               protocol["fused"] if fused is None else fused)
+        results.update({s: {k: float(stats[k][i]) for k in ("return_mean", "return_std", "length_mean")}
+                        for i, s in enumerate(block)})
+    return {s: results[s] for s in wanted}
+
+
+def against_recorded(run_dir: Path, results: Mapping[int, Mapping[str, float]]) -> str:
+    """A line comparing ``results`` (of :func:`evaluate_run` with the run's own protocol) with each
+    seed's last row of ``evaluations.csv``: equal to the bit, or the largest relative difference."""
+    recorded = last_evaluations(run_dir)
+    seeds = [s for s in results if s in recorded]
+    if not seeds:
+        return f"{run_dir} records no evaluation of these seeds to compare with"
+    steps = sorted({recorded[s]["step"] for s in seeds})
+    keys = ("return_mean", "return_std", "length_mean")
+    diffs = [abs(results[s][k] - float(recorded[s][k])) / max(abs(float(recorded[s][k])), 1e-12)
+             for s in seeds for k in keys]
+    where = f"evaluations.csv at step {', '.join(steps)}"
+    if max(diffs) == 0:
+        return f"the same returns, standard deviations and lengths as {where}, to the bit"
+    return (f"differs from {where} by up to {max(diffs):.2g} relative (another kind of CPU or PyTorch than the "
+            "run's, a random input coding, or policies newer than that row)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a run folder's saved policies",
-                       description="Evaluate each seed's saved policy without exploration noise and print, per "
-                       "seed, the mean and standard deviation of the return. Episode k is reset with seed "
+                       description="Evaluate each seed's saved policy without exploration noise, as the run's "
+                       "training evaluated it (its episodes, reset seeds and seed blocks), and print, per seed, the "
+                       "mean and standard deviation of the return; with the run's protocol, also whether they "
+                       "equal the run's last evaluation in evaluations.csv. Episode k is reset with seed "
                        "SEED_BASE + k.")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per seed (default 10)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help=f"episodes per seed (default: the run's --eval-episodes, else {DEFAULT_EPISODES})")
     p.add_argument("--seed", type=int, nargs="+", default=None, dest="seeds", help="only these seeds")
-    p.add_argument("--seed-base", type=int, default=0, help="reset seed of the first episode (default 0)")
+    p.add_argument("--seed-base", type=int, default=None,
+                   help="reset seed of the first episode (default: the run's --eval-seed, else 0)")
+    p.add_argument("--fused", action=argparse.BooleanOptionalAction, default=None,
+                   help="compile the actor's forward pass (default: as the run did, which its last evaluation's "
+                   "numbers need; --no-fused skips minutes of compilation and rounds differently)")
     p.add_argument("--video", type=Path, metavar="OUT.mp4",
                    help="instead, render one episode (reset with SEED_BASE) of the first seed given, or the lowest, "
                    "offscreen to an MP4 file")
@@ -127,17 +230,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    protocol = run_protocol(args.run_dir)
+    seed_base = protocol["seed_base"] if args.seed_base is None else args.seed_base
     if args.video is not None:
         from .video import render_episode
 
         policy = load_policy(args.run_dir, args.seeds[0] if args.seeds else None)
-        path = render_episode(policy.env_id, policy.act, args.video, seed=args.seed_base, max_steps=args.max_steps)
+        path = render_episode(policy.env_id, policy.act, args.video, seed=seed_base, max_steps=args.max_steps)
         print(f"seed {policy.seed}: wrote {path}")
         return 0
-    results = evaluate_run(args.run_dir, args.episodes, args.seeds, args.seed_base)
+    if args.fused is not False and protocol.get("fused"):
+        print("compiling the actor's forward pass as the run did (minutes with a cold compilation cache; "
+              "--no-fused skips it)", file=sys.stderr)
+    episodes = args.episodes or protocol["episodes"]
+    results = evaluate_run(args.run_dir, episodes, args.seeds, seed_base, args.fused)
     print(f"{'seed':>6} {'return_mean':>12} {'return_std':>11} {'length_mean':>12}")
     for s, r in results.items():
         print(f"{s:>6} {r['return_mean']:>12.1f} {r['return_std']:>11.1f} {r['length_mean']:>12.1f}")
     means = np.array([r["return_mean"] for r in results.values()])
-    print(f"{'all':>6} {means.mean():>12.1f} {means.std():>11.1f}   ({len(means)} seeds x {args.episodes} episodes)")
+    print(f"{'all':>6} {means.mean():>12.1f} {means.std():>11.1f}   ({len(means)} seeds x {episodes} episodes)")
+    as_trained = args.fused in (None, protocol["fused"])
+    if episodes == protocol["episodes"] and seed_base == protocol["seed_base"] and as_trained:
+        print(against_recorded(args.run_dir, results))
     return 0

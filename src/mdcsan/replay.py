@@ -75,6 +75,16 @@ class RunningNorm:
         self.clip, self.eps, self.mode = clip, eps, mode
         self._cache: tuple[Tensor, Tensor] | None = None
 
+    @classmethod
+    def with_moments(cls, mean: Tensor, var: Tensor, clip: float = CLIP_STD, eps: float = NORM_EPS,
+                     mode: str = "clip") -> RunningNorm:
+        """Statistics of mean ``mean`` and variance ``var`` ``[E, obs_dim]`` (float64), as a saved
+        policy keeps them: :meth:`normalize` gives to the bit what the run's own statistics gave
+        (held as count 1 and m2 = var, whose variance m2 / count is var exactly)."""
+        norm = cls(mean.shape[0], mean.shape[1], clip=clip, eps=eps, mode=mode)
+        norm.load_state_dict({"count": torch.ones(mean.shape[0], 1, dtype=torch.float64), "mean": mean, "m2": var})
+        return norm
+
     @property
     def var(self) -> Tensor:
         """``[E, obs_dim]``; 1 before any data."""

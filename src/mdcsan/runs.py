@@ -51,14 +51,18 @@ POLICY_FORMAT = "mdcsan-policy-1"
 
 
 def versions() -> dict[str, str]:
-    """Versions of Python and of the packages a result depends on."""
+    """Versions of Python and of the packages a result depends on, and the CPU that computed it
+    (``cpu``, its model; ``cpu_capability``, the vector instructions PyTorch's CPU kernels chose):
+    float32 kernels round alike only on the same kind of CPU."""
     import gymnasium
     import mujoco
 
     from . import __version__
+    from .machine import cpu_model
 
     return {"python": platform.python_version(), "mdcsan": __version__, "torch": torch.__version__,
-            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__,
+            "cpu": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 def fsync_dir(path: Path) -> None:
@@ -321,8 +325,9 @@ class Policy:
     ``[B, act_dim]`` within the task's bounds. Observation normalisation (``obs_norm``, as in
     training: ``clip``, ``running`` or ``none``) is applied inside. A spiking actor with random
     input spikes (``pop-poi``, ``pop-uni``, ``poi``) draws them from the policy's own generator,
-    seeded with its ``seed``: a freshly loaded policy acts the same on the same observations, so
-    `mdcsan eval` repeats its numbers.
+    seeded with its ``seed``: a freshly loaded policy acts the same on the same observations.
+    ``obs_mean`` and ``obs_var`` are the run's observation statistics as it kept them (float64),
+    from which ``mdcsan eval`` normalises exactly as training did.
     """
 
     def __init__(self, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
@@ -331,6 +336,9 @@ class Policy:
         self.actor = actor.eval()
         self.env_id, self.seed = env_id, seed
         self.obs_dim, self.act_dim = actor.obs_dim, actor.act_dim
+        #: the observation statistics as the run kept them, ``[obs_dim]`` float64
+        self.obs_mean, self.obs_var = np.asarray(obs_mean, dtype=np.float64), np.asarray(obs_var, dtype=np.float64)
+        self.eps = eps
         self.mean = np.asarray(obs_mean, dtype=np.float32)
         self.inv_std = (1.0 / np.sqrt(np.asarray(obs_var, dtype=np.float64) + eps)).astype(np.float32)
         self.act_low, self.act_high = np.asarray(act_low), np.asarray(act_high)

@@ -44,7 +44,7 @@ from .config import (
 )
 from .critics import TwinCritic
 from .errors import UserError
-from .evaluate import Evaluator, evaluate_with_rates
+from .evaluate import Evaluator, actor_act, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
@@ -175,13 +175,12 @@ class Trainer:
         """Evaluate every seed without noise: per-seed ``return_mean``, ``return_std``,
         ``length_mean`` ``[E]`` and per-layer firing rates ``rates {layer: [E]}``."""
         check, seeds, where = self.collect.check_finite, self.cfg.seeds, " in an evaluation episode"
+        spec = self.collect.spec
+        policy_act = actor_act(self.policy, self.norm.normalize, spec.act_low, spec.act_high, self.device)
 
         def act(obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             check(np.where(active[..., None], obs, 0.0), np.zeros(len(obs)), self.step, seeds, where)
-            with torch.no_grad():
-                a, stats = self.policy(self.norm.normalize(torch.as_tensor(obs, dtype=torch.float32,
-                                                                           device=self.device)))
-            return self.collect.spec.to_env_action(a.cpu().numpy()), {k: r.cpu().numpy() for k, r in stats.items()}
+            return policy_act(obs, active)
 
         self.actor.eval()
         result = evaluate_with_rates(self.evaluator, act)
