@@ -14,9 +14,12 @@ its default raw observations) runs one seed per process and writes a run folder 
 ``mdcsan report`` pools into one configuration; an unfinished Stable-Baselines3 seed starts again.
 ``--jobs`` processes run side by side (default 2: this machine's two cores).
 
-``publish`` copies each finished run's config.json, evaluations.csv, progress.csv and
-firing_rates.csv (never checkpoints or replay) into ``OUT/SUITE/NAME``; ``publish-runs`` does the
-same for any run folders given (an experiment grid's), into ``OUT/NAME``.
+``publish`` copies each finished run's config.json, evaluations.csv, progress.csv,
+firing_rates.csv, thetas.csv (learnable dynamic neurons) and the policies of its last evaluation,
+``policies/seed_K.pt`` (actor weights and observation normaliser, a few hundred kB per seed: enough
+to run, render or export a policy and for ``mdcsan eval`` to give that evaluation again), never
+checkpoints or replay, into ``OUT/SUITE/NAME``; ``publish-runs`` does the same for any run folders
+given (an experiment grid's), into ``OUT/NAME``.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv")
+PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv", "thetas.csv")
 
 
 #: The speed settings a suite's runs take unless it says otherwise, whatever the machine would
@@ -319,11 +322,17 @@ def publish_runs(run_dirs: list[Path], out: Path) -> None:
 
 
 def copy_published(run_dir: Path, dest: Path) -> None:
+    """Copy a run folder's :data:`PUBLISHED` files and its policies (``policies/seed_K.pt``) into ``dest``."""
     dest.mkdir(parents=True, exist_ok=True)
     for f in PUBLISHED:
         if (run_dir / f).is_file():
             shutil.copy2(run_dir / f, dest / f)
-    print(f"  {run_dir.name} -> {dest}")
+    policies = sorted((run_dir / "policies").glob("seed_*.pt"))
+    if policies:
+        (dest / "policies").mkdir(exist_ok=True)
+    for policy in policies:
+        shutil.copy2(policy, dest / "policies" / policy.name)
+    print(f"  {run_dir.name} -> {dest} ({len(policies)} policies)")
 
 
 def main() -> int:
@@ -334,7 +343,7 @@ def main() -> int:
     r.add_argument("--runs", type=Path, required=True, help="folder of the run folders (beside the checkout)")
     r.add_argument("--jobs", type=int, default=2, help="processes side by side, one thread each (default 2)")
     r.add_argument("--only", nargs="+", metavar="NAME", help="only these configurations")
-    pub = sub.add_parser("publish", help="copy finished runs' CSVs and config.json for committing")
+    pub = sub.add_parser("publish", help="copy finished runs' CSVs, config.json and final policies for committing")
     pub.add_argument("suite", choices=SUITES)
     pub.add_argument("--runs", type=Path, required=True)
     pub.add_argument("--out", type=Path, required=True)

@@ -43,3 +43,26 @@ def test_reproduction_hours_counts_every_block_of_a_split_configuration(tmp_path
     assert row.split("|")[-2].strip() == f"{hours_per_run:.2f}"
     total = next(r for r in table.splitlines() if r.startswith("| all, one after another"))
     assert total.split("|")[-2].strip() == f"{5 * hours_per_run:.1f}"
+
+
+def test_publish_runs_keeps_the_final_policies(tmp_path):
+    """A published run folder holds the CSVs, config.json and the policies of the last evaluation,
+    never the checkpoint or the replay, and `mdcsan eval` on it gives that evaluation again."""
+    from mdcsan.cli import main
+    from mdcsan.evaluate import evaluate_run
+    from mdcsan.runs import last_evaluations
+
+    run = tmp_path / "runs" / "short"
+    assert main(["train", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "1", "--total-steps", "100",
+                 "--eval-every", "100", "--eval-episodes", "2", "--start-steps", "50", "--batch-size", "16",
+                 "--buffer-size", "500", "--no-progress", "--run-dir", str(run)]) == 0
+    out = run_script("learning.py", "publish-runs", str(run), "--out", str(tmp_path / "published")).stdout
+    assert "(2 policies)" in out
+    published = tmp_path / "published" / "short"
+    assert sorted(p.name for p in published.iterdir()) == ["config.json", "evaluations.csv", "firing_rates.csv",
+                                                           "policies", "progress.csv"]
+    assert sorted(p.name for p in (published / "policies").iterdir()) == ["seed_0.pt", "seed_1.pt"]
+    again = evaluate_run(published)
+    assert {s: [again[s][k] for k in ("return_mean", "return_std", "length_mean")] for s in (0, 1)} == {
+        s: [float(r[k]) for k in ("return_mean", "return_std", "length_mean")]
+        for s, r in last_evaluations(published).items()}

@@ -66,3 +66,38 @@ def test_a_policy_with_random_input_spikes_repeats_its_evaluation():
             evaluator.close()
 
     assert np.array_equal(evaluate(), evaluate())
+
+
+def test_a_published_run_gives_its_last_evaluation_again(capsys):
+    """A committed run folder (results/learning/pendulum-2k-policy: a short real mdc-san run,
+    published with its policy) needs no training to be evaluated: `mdcsan eval RUN --episodes 10`
+    gives each seed's last row of its evaluations.csv, to the bit on the kind of CPU and the
+    PyTorch that trained it (its config.json's versions), elsewhere within float32 rounding (the
+    kernels round differently: tests/test_golden.py)."""
+    import json
+    from pathlib import Path
+
+    import torch
+
+    from mdcsan.cli import main
+    from mdcsan.evaluate import evaluate_run
+    from mdcsan.runs import last_evaluations, versions
+
+    run = Path(__file__).resolve().parent.parent / "results" / "learning" / "pendulum-2k-policy"
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "evaluations.csv", "firing_rates.csv",
+                                                     "policies", "progress.csv"]
+    assert (run / "policies" / "seed_0.pt").stat().st_size < 400_000
+    assert main(["eval", str(run), "--episodes", "10"]) == 0
+    out = capsys.readouterr().out
+    recorded = last_evaluations(run)
+    assert recorded[0]["step"] == "2000" and f"{float(recorded[0]['return_mean']):.1f}" in out
+    again = evaluate_run(run, episodes=10)
+    keys = ("return_mean", "return_std", "length_mean")
+    ours, theirs = [again[0][k] for k in keys], [float(recorded[0][k]) for k in keys]
+    made = json.loads((run / "config.json").read_text())["versions"]
+    here = versions()
+    if all(made[k] == here[k] for k in ("cpu", "cpu_capability", "torch")) and torch.get_num_threads() == 1:
+        assert ours == theirs
+        assert out.endswith("as evaluations.csv at step 2000, to the bit\n")
+    else:
+        np.testing.assert_allclose(ours, theirs, rtol=1e-4)
