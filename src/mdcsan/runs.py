@@ -7,6 +7,8 @@ Layout of a run folder::
                          folder (:func:`typed_command`)
     evaluations.csv      seed,step,return_mean,return_std,length_mean,wall_s
     firing_rates.csv     seed,step,layer,rate   (spiking actors, measured on evaluation episodes)
+    thetas.csv           seed,step,layer,parameter,n,mean,q1,median,q3   (learnable dynamic neurons:
+                         each theta's distribution over a layer's neurons at each evaluation)
     progress.csv         training losses, mean Q, steps per second, output firing rate
     checkpoint.pt        everything needed to resume exactly, but the replay contents
     replay/chunk_N.pt    the replay contents, saved incrementally: chunk N holds the slots written
@@ -44,20 +46,25 @@ from .replay import ReplayStore
 
 EVAL_FIELDS = ("seed", "step", "return_mean", "return_std", "length_mean", "wall_s")
 RATE_FIELDS = ("seed", "step", "layer", "rate")
+THETA_FIELDS = ("seed", "step", "layer", "parameter", "n", "mean", "q1", "median", "q3")
 PROGRESS_FIELDS = ("seed", "step", "critic_loss", "actor_loss", "q_mean", "steps_per_s", "fr_output", "act_saturated",
                    "obs_clipped")
 POLICY_FORMAT = "mdcsan-policy-1"
 
 
 def versions() -> dict[str, str]:
-    """Versions of Python and of the packages a result depends on."""
+    """Versions of Python and of the packages a result depends on, and the CPU that computed it
+    (``cpu``, its model; ``cpu_capability``, the vector instructions PyTorch's CPU kernels chose):
+    float32 kernels round alike only on the same kind of CPU."""
     import gymnasium
     import mujoco
 
     from . import __version__
+    from .machine import cpu_model
 
     return {"python": platform.python_version(), "mdcsan": __version__, "torch": torch.__version__,
-            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+            "numpy": np.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__,
+            "cpu": cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 def typed_command(argv: Sequence[str], run_dir: Path) -> list[str]:
@@ -285,7 +292,8 @@ class ReplayChunks:
 
 
 #: The CSVs of a run folder (file name, header) that a run of several workers merges.
-RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS))
+RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS),
+            ("thetas.csv", THETA_FIELDS))
 
 
 def worker_dirs(run_dir: Path, workers: int) -> list[Path]:
@@ -319,6 +327,23 @@ def policy_path(run_dir: Path, seed: int) -> Path:
     return Path(run_dir) / "policies" / f"seed_{seed}.pt"
 
 
+def last_evaluations(run_dir: Path) -> dict[int, dict[str, str]]:
+    """Each seed's last row of ``run_dir``'s ``evaluations.csv`` (:data:`EVAL_FIELDS`): the
+    evaluation its policy file was written at (empty without the file)."""
+    path = Path(run_dir) / "evaluations.csv"
+    last: dict[int, dict[str, str]] = {}
+    for row in read_csv(path) if path.is_file() else []:
+        seed = int(row["seed"])
+        if seed not in last or int(row["step"]) >= int(last[seed]["step"]):
+            last[seed] = row
+    return last
+
+
+def last_eval_steps(run_dir: Path) -> dict[int, int]:
+    """Each seed's last evaluation step in ``run_dir`` (:func:`last_evaluations`)."""
+    return {seed: int(row["step"]) for seed, row in last_evaluations(run_dir).items()}
+
+
 def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
                 act_high: np.ndarray, env_id: str, clip: float, eps: float, obs_norm: str = "clip") -> None:
     """Write one seed's deployable policy (``actor`` must have one member); ``obs_norm`` is the
@@ -343,8 +368,9 @@ class Policy:
     ``[B, act_dim]`` within the task's bounds. Observation normalisation (``obs_norm``, as in
     training: ``clip``, ``running`` or ``none``) is applied inside. A spiking actor with random
     input spikes (``pop-poi``, ``pop-uni``, ``poi``) draws them from the policy's own generator,
-    seeded with its ``seed``: a freshly loaded policy acts the same on the same observations, so
-    `mdcsan eval` repeats its numbers.
+    seeded with its ``seed``: a freshly loaded policy acts the same on the same observations.
+    ``obs_mean`` and ``obs_var`` are the run's observation statistics as it kept them (float64),
+    from which ``mdcsan eval`` normalises exactly as training did.
     """
 
     def __init__(self, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
@@ -353,6 +379,9 @@ class Policy:
         self.actor = actor.eval()
         self.env_id, self.seed = env_id, seed
         self.obs_dim, self.act_dim = actor.obs_dim, actor.act_dim
+        #: the observation statistics as the run kept them, ``[obs_dim]`` float64
+        self.obs_mean, self.obs_var = np.asarray(obs_mean, dtype=np.float64), np.asarray(obs_var, dtype=np.float64)
+        self.eps = eps
         self.mean = np.asarray(obs_mean, dtype=np.float32)
         self.inv_std = (1.0 / np.sqrt(np.asarray(obs_var, dtype=np.float64) + eps)).astype(np.float32)
         self.act_low, self.act_high = np.asarray(act_low), np.asarray(act_high)
