@@ -43,7 +43,7 @@ PUBLISHED = ("config.json", "evaluations.csv", "progress.csv", "firing_rates.csv
 
 #: The speed settings a suite's runs take unless it says otherwise, whatever the machine would
 #: choose: a suite compares learning conventions, so its runs share one precision (fp32, the
-#: default before long runs took bf16-mixed on CPUs with bf16 matrix units) and one process each
+#: default before long runs took bf16-mixed on CPUs with fast bf16 products) and one process each
 #: (two jobs side by side).
 SPEED_SETTINGS = ("--precision", "fp32", "--workers", "1")
 
@@ -59,8 +59,8 @@ class Suite:
     #: configuration name -> extra ``mdcsan train`` flags; ``sb3-td3`` is Stable-Baselines3
     configs: dict[str, list[str]] = field(default_factory=dict)
     #: the speed flags every run of ours takes; ``()``: what a long training run takes on the
-    #: machine (one worker, since each job has one thread; bf16-mixed where the CPU has bf16
-    #: matrix units), as the reproduction grid's runs do
+    #: machine (one worker, since each job has one thread; bf16-mixed where the CPU's bf16
+    #: products are fast), as the reproduction grid's runs do
     speed: tuple[str, ...] = SPEED_SETTINGS
 
 
