@@ -222,11 +222,11 @@ def test_popsan_protocol_sets_its_conventions_beneath_the_flags_given(tmp_path):
                                                          "norm_every": 50, "obs_norm": "clip", "det_threshold": 0.999}
     dan = tmp_path / "dan"  # no spiking coding: no det threshold
     assert main(["train", "--run-dir", str(dan), *SHORT, "--actor", "dan", "--protocol", "popsan",
-                 "--total-steps", "60"]) == 0
+                 "--total-steps", "1050", "--eval-every", "525"]) == 0
     config = json.loads((dan / "config.json").read_text())
     assert config["det_threshold"] is None and config["update_every"] == 50
     # a resume keeps the run's settings
-    assert main(["train", "--resume", str(dan), "--total-steps", "120", "--no-progress"]) == 0
+    assert main(["train", "--resume", str(dan), "--total-steps", "1100", "--no-progress"]) == 0
     assert json.loads((dan / "config.json").read_text())["update_start"] == 1000
 
 

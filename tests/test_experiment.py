@@ -32,7 +32,7 @@ seeds = [0]
 total_steps = {total}
 eval_every = 100
 eval_episodes = 1
-start_steps = 50
+start_steps = 40
 batch_size = 32
 buffer_size = 1000
 log_every = 50
@@ -123,21 +123,21 @@ def test_unknown_grid_name_lists_the_shipped_ones(tmp_path, capsys):
 
 def test_scaling_flags(tmp_path, capsys):
     full = expand_grid(load_grid("paper-main"))
-    small = scale(full, total_steps=500, seeds=[3, 4])
+    small = scale(full, total_steps=20_000, seeds=[3, 4])
     assert [c.name for c in small] == [c.name for c in full]
-    assert all((c.train.total_steps, c.train.eval_every, c.train.seeds) == (500, 500, [3, 4]) for c in small)
+    assert all((c.train.total_steps, c.train.eval_every, c.train.seeds) == (20_000, 10_000, [3, 4]) for c in small)
     assert all(c.train.total_steps == 1_000_000 and c.train.seeds == list(range(10)) for c in full)
     assert {c.train.eval_every for c in scale(full, total_steps=25_000)} == {10_000}
     with pytest.raises(UserError, match="positive"):
         scale(full, total_steps=0)
 
     runs = tmp_path / "runs"
-    assert main(["experiment", "paper-main", "--total-steps", "500", "--seeds", "3", "4", "--runs-dir", str(runs),
+    assert main(["experiment", "paper-main", "--total-steps", "20000", "--seeds", "3", "4", "--runs-dir", str(runs),
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert out.count("start a new run") == 12
     assert f"mdcsan train --run-dir {runs}/Walker2d-v5_pop-dan_relu --env Walker2d-v5 --actor pop-dan --seeds 3 4 " \
-           "--total-steps 500 --eval-every 500 --device cpu" in out
+           "--total-steps 20000 --device cpu" in out
     assert not runs.exists(), "a dry run creates nothing"
 
 
@@ -159,7 +159,7 @@ def test_one_task_of_a_shipped_grid_with_envs(tmp_path, capsys):
 
 def test_train_flags_give_back_the_configuration(tmp_path):
     """The command a job runs parses, through `mdcsan train`'s own parser, to its configuration."""
-    configurations = [c for g in shipped_grids() for c in scale(expand_grid(load_grid(g)), 1000, [2])]
+    configurations = [c for g in shipped_grids() for c in scale(expand_grid(load_grid(g)), 20_000, [2])]
     odd = dataclasses.replace(configurations[2].train, tensorboard=True, progress=False, actor_lr=3e-4, timesteps=7,
                               dn_theta="t.json", gamma=0.95)
     configurations.append(dataclasses.replace(configurations[2], train=odd))
@@ -272,7 +272,7 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
         split_seeds(full, 0)
 
     runs = tmp_path / "runs"
-    assert main(["experiment", "paper-main", "--total-steps", "500", "--seeds-per-run", "5", "--runs-dir", str(runs),
+    assert main(["experiment", "paper-main", "--total-steps", "20000", "--seeds-per-run", "5", "--runs-dir", str(runs),
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "12 configurations as 24 runs" in out and out.count("start a new run") == 24

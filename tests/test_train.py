@@ -124,7 +124,7 @@ def test_help_and_bad_input_from_the_shell(tmp_path):
     out = subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--eval-every" in out.stdout and "--resume" in out.stdout
     bad = subprocess.run([sys.executable, "-m", "mdcsan.cli", "train", "--env", "Hopper-v3", "--run-dir",
-                          str(tmp_path / "x"), "--total-steps", "100", "--eval-every", "50"],
+                          str(tmp_path / "x"), "--total-steps", "100", "--eval-every", "50", "--start-steps", "50"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "Hopper-v5" in bad.stderr and "Traceback" not in bad.stderr
 
@@ -218,9 +218,9 @@ def test_training_from_python_takes_the_clis_settings_and_checks(tmp_path):
     assert [r["step"] for r in rows(run / "evaluations.csv")] == ["120", "240", "360"]
     with pytest.raises(mdcsan.UserError, match=r"unknown settings \['learning_rate'\]"):
         mdcsan.train_run(base, tmp_path / "x", learning_rate=1e-3)
-    with pytest.raises(mdcsan.UserError, match="--resume"):
+    with pytest.raises(mdcsan.UserError, match="resume="):
         mdcsan.train_run(base, run)
-    with pytest.raises(mdcsan.UserError, match="--eval-every 120 is larger than --total-steps 60"):
+    with pytest.raises(mdcsan.UserError, match="eval_every=120 is larger than total_steps=60"):
         mdcsan.train_run(base, tmp_path / "y", total_steps=60)
     with pytest.raises(mdcsan.UserError, match="not a config"):
         mdcsan.train_run(base, resume=run)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import TrainConfig, changed_settings, from_record
+from .config import TrainConfig, changed_settings, continue_command, from_record, spell
 from .errors import UserError
 from .replay import ReplayStore
 from .runs import ReplayChunks, atomic_torch_save
@@ -89,9 +89,9 @@ class Checkpointer:
         """What survives a failure and what to do: ``fix`` (e.g. ``"fix the task"``), then resume
         from the last complete checkpoint, or start again when there is none."""
         if self.step is None:
-            return f"No checkpoint had been written yet: {fix}, then start the run again with --force"
+            return f"No checkpoint had been written yet: {fix}, then start the run again with {spell('force', True)}"
         return (f"The last complete checkpoint (step {self.step}) is kept: {fix}, then continue with "
-                f"`mdcsan train --resume {self.run_dir}`")
+                f"`{continue_command(self.run_dir)}`")
 
 
 def checkpoint_step(run_dir: Path) -> int | None:
@@ -109,7 +109,7 @@ def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:
     describes (settings other than :data:`~mdcsan.config.RESUMABLE_CHANGES` equal). Raises
     :class:`UserError` saying what to do when it is missing, cut short, foreign or of another run."""
     path = Path(run_dir) / "checkpoint.pt"
-    again = f"start the run again with `mdcsan train --force --run-dir {run_dir} ...`"
+    again = f"start the run again in {run_dir} with {spell('force', True)}"
     if not path.is_file():
         raise UserError(f"{path} is missing: the run has no checkpoint to resume from; {again}")
     try:
@@ -128,6 +128,6 @@ def read_checkpoint(run_dir: Path, cfg: TrainConfig) -> dict[str, Any]:
                         f"({', '.join(differ)}): it was copied from another run; put back this run's checkpoint, or "
                         f"{again}")
     if state["step"] > cfg.total_steps:
-        raise UserError(f"the run in {run_dir} has already reached step {state['step']}, beyond --total-steps "
-                        f"{cfg.total_steps}; give a larger --total-steps")
+        raise UserError(f"the run in {run_dir} has already reached step {state['step']}, beyond "
+                        f"{spell('total_steps', cfg.total_steps)}; give a larger {spell('total_steps')}")
     return state

@@ -5,7 +5,9 @@ help text of its flag, so that :func:`add_flags` gives ``mdcsan train``, ``mdcsa
 ``mdcsan bench`` the same flags with the same help, written once. :func:`read_config` reads a run
 folder's ``config.json`` (one set of error messages for every command), :func:`changed_settings`
 is the difference of two configurations that a resume refuses, and :func:`resolve_config` merges
-defaults, a stored run and the flags given.
+defaults, a stored run and the flags given. Messages name a setting through :func:`spell`: as its
+flag (``--eval-every``) from the command line, as its keyword (``eval_every``) from Python
+(:func:`keyword_spelling`, which :func:`~mdcsan.train.train_run` enters).
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import dataclasses
 import json
 import sys
 import typing
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -165,50 +169,82 @@ class TrainConfig:
             return 0
         return self.update_every if step % self.update_every == 0 else 0
 
+    def first_update_at(self) -> int:
+        """The first step followed by gradient updates (:meth:`updates_at`): the first multiple of
+        ``update_every`` after :meth:`first_update_step`. A run of fewer steps never updates."""
+        return (self.first_update_step() // self.update_every + 1) * self.update_every
+
     def use_fused(self) -> bool:
         """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
         auto)."""
         return self.total_steps >= LONG_RUN_STEPS if self.fused is None else self.fused
 
     def validate(self) -> None:
-        """Raise :class:`UserError`, naming the flag and what to do, for settings that cannot run."""
+        """Raise :class:`UserError`, naming the setting as the caller gives it (:func:`spell`) and
+        what to do, for settings that cannot run, or whose run would learn or report nothing."""
         for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "pop_output",
                      "precision"):
             choices = FIELDS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
-                raise UserError(f"unknown {flag_name(name)} {getattr(self, name)!r}; "
+                raise UserError(f"unknown {spell(name)} {getattr(self, name)!r}; "
                                 f"choose one of: {', '.join(choices)}")
         for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
                      "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
                      "critic_lr", "timesteps", "workers"):
             if getattr(self, name) is not None and getattr(self, name) <= 0:
-                raise UserError(f"{flag_name(name)} must be a positive number, got {getattr(self, name)}")
+                raise UserError(f"{spell(name)} must be a positive number, got {getattr(self, name)}")
         for name in ("start_steps", "update_start", "expl_noise", "policy_noise", "noise_clip"):
             if getattr(self, name) is not None and getattr(self, name) < 0:
-                raise UserError(f"{flag_name(name)} must be zero or positive, got {getattr(self, name)}")
-        if self.eval_every > self.total_steps:
-            raise UserError(f"--eval-every {self.eval_every} is larger than --total-steps {self.total_steps}: "
-                            f"the run would never be evaluated; lower --eval-every")
+                raise UserError(f"{spell(name)} must be zero or positive, got {getattr(self, name)}")
+        short = self.too_short()
+        if short:
+            raise UserError("; and ".join(short))
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
-            raise UserError(f"--seeds must list distinct seeds, zero or positive, got {self.seeds}")
+            raise UserError(f"{spell('seeds')} must list distinct seeds, zero or positive, got {self.seeds}")
         if self.workers is not None and self.workers > len(self.seeds):
-            raise UserError(f"--workers {self.workers} is more than the {len(self.seeds)} seeds: each worker trains "
-                            "at least one seed; lower --workers")
+            raise UserError(f"{spell('workers', self.workers)} is more than the {len(self.seeds)} seeds: each worker "
+                            f"trains at least one seed; lower {spell('workers')}")
         if self.buffer_size < 2:
-            raise UserError(f"--buffer-size must be at least 2 slots, got {self.buffer_size}")
+            raise UserError(f"{spell('buffer_size')} must be at least 2 slots, got {self.buffer_size}")
         for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
             if not low <= getattr(self, name) <= high:
-                raise UserError(f"--{name} must lie in [{low}, {high}], got {getattr(self, name)}")
+                raise UserError(f"{spell(name)} must lie in [{low}, {high}], got {getattr(self, name)}")
         try:
             torch.device(self.device)
         except RuntimeError:
-            raise UserError(f"--device {self.device!r} is not a device PyTorch knows; use cpu or cuda") from None
+            raise UserError(f"{spell('device')} {self.device!r} is not a device PyTorch knows; use cpu or "
+                            "cuda") from None
         if not issubclass(ACTORS[self.actor], SpikingActor) and any(getattr(self, k) is not None
                                                                   for k in SPIKING_SETTINGS):
-            raise UserError(f"{', '.join(flag_name(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
+            raise UserError(f"{', '.join(spell(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
                             f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
         if self.pop_output is not None and self.actor != "pop-dan":
-            raise UserError(f"--pop-output applies to pop-dan, not to {self.actor}")
+            raise UserError(f"{spell('pop_output')} applies to pop-dan, not to {self.actor}")
+
+    def too_short(self) -> list[str]:
+        """What makes ``total_steps`` too short for the other settings, each in a sentence that
+        says what to change: a run that ends before one evaluation interval, or before its first
+        gradient update (:meth:`first_update_at`; it would end with the networks it started with).
+        Empty when the run is long enough."""
+        total, problems = self.total_steps, []
+        if self.eval_every > total:
+            problems.append(f"{spell('eval_every', self.eval_every)} is larger than {spell('total_steps', total)}: "
+                            f"the run is shorter than one evaluation interval; lower {spell('eval_every')} to at "
+                            f"most {total}, or raise {spell('total_steps')}")
+        if self.first_update_at() > total:
+            start = "start_steps" if self.update_start is None else "update_start"
+            preset = PROTOCOLS.get(self.protocol or "", {}).get(start)
+            origin = f" (the {spell('protocol', self.protocol)} preset's)" if preset == getattr(self, start) else ""
+            if self.first_update_step() >= total:
+                problems.append(f"{spell(start, self.first_update_step())}{origin} is not below "
+                                f"{spell('total_steps', total)}: the run would end before its first gradient update "
+                                f"and learn nothing; give {spell(start)} below {total}, or raise "
+                                f"{spell('total_steps')}")
+            else:
+                problems.append(f"{spell('update_every', self.update_every)} puts the first gradient updates at step "
+                                f"{self.first_update_at()}, past {spell('total_steps', total)}: the run would "
+                                f"learn nothing; lower {spell('update_every')}, or raise {spell('total_steps')}")
+        return problems
 
     def actor_options(self) -> dict[str, Any]:
         """Keyword arguments of :func:`~mdcsan.actors.make_actor` that these settings give."""
@@ -240,6 +276,46 @@ def scalar_type(name: str) -> type:
 def flag_name(name: str) -> str:
     """The command-line flag of setting ``name``, e.g. ``--total-steps``."""
     return FIELDS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
+
+
+#: How messages name a setting: ``"flag"`` (the command line's ``--eval-every``, the default) or
+#: ``"keyword"`` (Python's ``eval_every``, within :func:`keyword_spelling`).
+SPELLING: ContextVar[str] = ContextVar("mdcsan_setting_spelling", default="flag")
+_NO_VALUE = object()
+
+
+def spell(name: str, value: Any = _NO_VALUE) -> str:
+    """Setting ``name`` (a :class:`TrainConfig` field, or ``run_dir``, ``resume``, ``force``: the
+    other keywords of :func:`~mdcsan.train.train_run`, each also a flag of ``mdcsan train``) as its
+    caller writes it, with ``value`` when one is given: on the command line its flag
+    (``--eval-every``, ``--eval-every 10000``, ``--force`` for ``True``), within
+    :func:`keyword_spelling` its keyword (``eval_every``, ``eval_every=10000``). The checks of the
+    settings and of a run folder spell their messages so: one message serves both callers."""
+    if SPELLING.get() == "keyword":
+        if value is _NO_VALUE:
+            return name
+        return f"{name}={str(value)!r}" if isinstance(value, Path) else f"{name}={value!r}"
+    flag = flag_name(name) if name in FIELDS else f"--{name.replace('_', '-')}"
+    return flag if value is _NO_VALUE or isinstance(value, bool) else f"{flag} {_as_typed(value)}"
+
+
+def continue_command(run_dir: Path) -> str:
+    """What continues the run in ``run_dir`` from its checkpoint, in the caller's terms
+    (:data:`SPELLING`): ``mdcsan train --resume RUN_DIR``, or ``mdcsan.train_run(resume='RUN_DIR')``."""
+    if SPELLING.get() == "keyword":
+        return f"mdcsan.train_run({spell('resume', Path(run_dir))})"
+    return f"mdcsan train {spell('resume', run_dir)}"
+
+
+@contextmanager
+def keyword_spelling() -> Iterator[None]:
+    """Within this block, messages name settings as Python keywords (``eval_every=10000``), not
+    as flags (:func:`spell`): for errors raised to a caller of the Python API."""
+    token = SPELLING.set("keyword")
+    try:
+        yield
+    finally:
+        SPELLING.reset(token)
 
 
 def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
@@ -303,7 +379,7 @@ def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise UserError(f"{path} cannot be read ({err}): restore it from the run, or start the run again with "
-                        "--force") from None
+                        f"{spell('force', True)}") from None
     if not isinstance(data, dict):
         raise UserError(f"{path} is not an mdcsan run's config.json (not a JSON object)")
     missing = [k for k in required if k not in data]
@@ -384,7 +460,7 @@ def with_protocol(settings: dict[str, Any]) -> dict[str, Any]:
     if name is None:
         return settings
     if name not in PROTOCOLS:
-        raise UserError(f"unknown --protocol {name!r}; choose one of: {', '.join(PROTOCOLS)}")
+        raise UserError(f"unknown {spell('protocol')} {name!r}; choose one of: {', '.join(PROTOCOLS)}")
     preset = dict(PROTOCOLS[name])
     actor = ACTORS.get(settings.get("actor", TrainConfig.actor))
     if actor is not None and issubclass(actor, SpikingActor):
@@ -401,8 +477,8 @@ def resolve_config(given: dict[str, Any], resume_dir: Path | None) -> TrainConfi
     new = dataclasses.replace(base, **given)
     changed = changed_settings(base, new)
     if changed:
-        diffs = ", ".join(f"{flag_name(k)} (run: {getattr(base, k)!r}, given: {given[k]!r})" for k in changed)
-        raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; drop these flags, or start a "
+        diffs = ", ".join(f"{spell(k)} (run: {getattr(base, k)!r}, given: {given[k]!r})" for k in changed)
+        raise UserError(f"cannot resume {resume_dir} with changed settings: {diffs}; leave these out, or start a "
                         "new run folder")
     return new
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from .config import spell
 from .errors import UserError
 from .runs import EVAL_FIELDS, PROGRESS_FIELDS, RATE_FIELDS, CsvLog
 
@@ -43,7 +44,7 @@ class RunLogs:
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except ImportError:
-                raise UserError("--tensorboard needs the tensorboard package: "
+                raise UserError(f"{spell('tensorboard')} needs the tensorboard package: "
                                 "pip install 'mdcsan[tensorboard]'") from None
             self.writer = SummaryWriter(str(self.run_dir / "tensorboard"))
 

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from .actors import Actor, make_actor, recorded_options
+from .config import spell
 from .envs import to_bounds
 from .errors import UserError
 from .replay import ReplayStore
@@ -221,11 +222,11 @@ class ReplayChunks:
             path = self.folder / r["name"]
             if not path.is_file():
                 raise UserError(f"{path} is missing: the checkpoint needs it to rebuild the replay buffer, so the "
-                                "run cannot be resumed exactly; start it again with --force")
+                                f"run cannot be resumed exactly; start it again with {spell('force', True)}")
             data = path.read_bytes()
             if len(data) != r["bytes"] or hashlib.sha256(data).hexdigest() != r["sha256"]:
                 raise UserError(f"{path} is not the chunk the checkpoint recorded (cut short, altered or from another "
-                                "run); the run cannot be resumed exactly: start it again with --force")
+                                f"run); the run cannot be resumed exactly: start it again with {spell('force', True)}")
             store.put_slots(torch.load(io.BytesIO(data), map_location="cpu", weights_only=True))
         store.load_cursor(state)
         self.records, self.next_id = list(state["chunks"]), int(state["next_id"])

@@ -39,8 +39,10 @@ from .config import (
     command_record,
     flag_name,
     given_settings,
+    keyword_spelling,
     machine_settings,
     resolve_config,
+    spell,
 )
 from .critics import TwinCritic
 from .errors import UserError
@@ -80,14 +82,15 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
         cfg.validate()
         if cfg.workers not in (None, 1):
-            raise UserError(f"a Trainer trains its seeds in one process, not --workers {cfg.workers}: "
+            raise UserError(f"a Trainer trains its seeds in one process, not {spell('workers', cfg.workers)}: "
                             "mdcsan.workers.run_workers splits them among processes")
         # the machine's choices (precision; one worker) are made once and recorded with the run
         cfg, self.choices = machine_settings(dataclasses.replace(cfg, workers=1))
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.device = torch.device(cfg.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise UserError("--device cuda was asked for but PyTorch sees no CUDA device; use --device cpu")
+            raise UserError(f"{spell('device', 'cuda')} was asked for but PyTorch sees no CUDA device; use "
+                            f"{spell('device', 'cpu')}")
         # CPU arithmetic flushes subnormal floats to zero: Adam's moments of parameters whose
         # gradient is zero (dead ReLUs) decay through the subnormal range, where each operation costs
         # tens of times more; unflushed, a dan update grew 40% slower within 2k steps (measured).
@@ -290,8 +293,8 @@ def clear_run_dir(run_dir: Path, force: bool) -> None:
     """Make way for a new run in ``run_dir``: delete what it holds with ``force``, else refuse."""
     if run_dir.exists() and any(run_dir.iterdir()):
         if not force:
-            raise UserError(f"{run_dir} already holds a run: pass --resume {run_dir} to continue it, or --force "
-                            "to delete it and start again")
+            raise UserError(f"{run_dir} already holds a run: pass {spell('resume', run_dir)} to continue it, or "
+                            f"{spell('force', True)} to delete it and start again")
         shutil.rmtree(run_dir)
 
 
@@ -375,9 +378,10 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
             damaged checkpoint (with ``resume``), a full disk.
     """
     if resume is not None and force:
-        raise UserError("--resume continues a run and --force deletes it: give one of them")
+        raise UserError(f"{spell('resume')} continues a run and {spell('force')} deletes it: give one of them")
     if resume is not None and run_dir is not None and Path(run_dir).resolve() != Path(resume).resolve():
-        raise UserError(f"--resume {resume} and --run-dir {run_dir} name different folders: give --resume alone")
+        raise UserError(f"{spell('resume', resume)} and {spell('run_dir', run_dir)} name different folders: give "
+                        f"{spell('resume')} alone")
     cfg = resolve_config(given, None if resume is None else Path(resume))
     folder = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
     layout, notes = machine_settings(cfg)
@@ -406,7 +410,8 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
 
     The settings are `TrainConfig`'s fields, the flags' names with ``_``
     (``total_steps=20_000`` for ``--total-steps 20000``), given as ``config``, as keywords, or both
-    (keywords win); those left out take ``mdcsan train``'s defaults, and the same checks apply.
+    (keywords win); those left out take ``mdcsan train``'s defaults, and the same checks apply, their
+    messages naming the keywords (``eval_every=10000``) where the command names its flags.
     ``resume`` continues the run in that folder from its checkpoint (keywords may then change only
     what a resume may: ``total_steps``, ``device``, ...). The run folder is ``run_dir``, default
     ``runs/ENV-ACTOR``; an existing run there is refused unless ``force``.
@@ -433,8 +438,9 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
     defaults = dataclasses.asdict(TrainConfig())
     chosen = {k: v for k, v in dataclasses.asdict(config).items() if v != defaults[k]} if config is not None else {}
     given = {**chosen, **settings}
-    status, folder = train_folder(given, None if run_dir is None else Path(run_dir),
-                                  None if resume is None else Path(resume), force)
+    with keyword_spelling():
+        status, folder = train_folder(given, None if run_dir is None else Path(run_dir),
+                                      None if resume is None else Path(resume), force)
     if status != 0:
         raise TrainingStopped(folder, status)
     return folder

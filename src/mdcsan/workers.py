@@ -27,7 +27,15 @@ from typing import IO, Any
 from tqdm import tqdm
 
 from .checkpoint import checkpoint_step
-from .config import RESUMABLE_CHANGES, TrainConfig, command_record, read_record, seed_blocks, train_flags
+from .config import (
+    RESUMABLE_CHANGES,
+    TrainConfig,
+    command_record,
+    continue_command,
+    read_record,
+    seed_blocks,
+    train_flags,
+)
 from .errors import UserError
 from .experiment import exit_reason
 from .machine import cpu_cores
@@ -186,7 +194,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
         k, reason = failed
         message = (f"worker {k} (seeds {seed_blocks(cfg.seeds, len(blocks))[k]}) failed: {reason}; the other "
                    f"workers stopped at a checkpoint. Its log: {blocks[k] / 'log.txt'}, its output: "
-                   f"{output_path(blocks[k])}. Once fixed, continue with: mdcsan train --resume {run_dir}")
+                   f"{output_path(blocks[k])}. Once fixed, continue with: {continue_command(run_dir)}")
         log_line(run_dir, message)
         raise UserError(message)
     if stop:

@@ -122,7 +122,9 @@ def run_name(cfg: TrainConfig) -> str:
 def scale(configurations: Sequence[Configuration], total_steps: int | None = None,
           seeds: Sequence[int] | None = None) -> list[Configuration]:
     """The configurations with ``total_steps`` and ``seeds`` replaced where given; the evaluation
-    interval shrinks to ``min(eval_every, total_steps)``. Run folder names do not change."""
+    interval shrinks to ``min(eval_every, total_steps)``. Run folder names do not change. A
+    ``total_steps`` that ends a configuration before its first gradient update (a shipped grid's
+    10k random start steps) is refused, as ``mdcsan train`` refuses such a run."""
     if total_steps is not None and total_steps <= 0:
         raise UserError(f"--total-steps must be a positive number, got {total_steps}")
     out = []
@@ -130,6 +132,12 @@ def scale(configurations: Sequence[Configuration], total_steps: int | None = Non
         changes: dict[str, Any] = {}
         if total_steps is not None:
             changes.update(total_steps=total_steps, eval_every=min(c.train.eval_every, total_steps))
+            first = c.train.first_update_at()
+            if first > total_steps:
+                raise UserError(f"--total-steps {total_steps} ends {c.name} before its first gradient update, at "
+                                f"step {first} (the grid's start_steps, update_start and update_every): give "
+                                f"--total-steps {first} or more, or a grid file whose [train] sets a smaller "
+                                "start_steps")
         if seeds is not None:
             changes["seeds"] = list(seeds)
         scaled = Configuration(c.name, dataclasses.replace(c.train, **changes))
