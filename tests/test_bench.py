@@ -56,3 +56,17 @@ def test_bench_takes_a_spiking_actors_coding_and_neuron(capsys):
     assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--seeds", "0", "--steps", "10",
                  "--warmup", "100", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["coding"] is None
+
+
+def test_bench_checks_its_settings_and_task_before_it_prints_or_starts_a_process(capsys, fresh_command):
+    """A bad setting or task is the one-line error itself, before the machine's choices are
+    printed and before any worker process starts (it once came back as a worker's failure)."""
+    for args, expected in ((["--coding", "xx"], "unknown --coding 'xx'; choose one of: pop, "),
+                           (["--env", "Hoper-v5"], "cannot make task 'Hoper-v5'"),
+                           (["--warmup", "10"], "--warmup >= the batch size (100)")):
+        assert main(["bench", "--seeds", "0", "1", "--workers", "2", *args]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1 and expected in err, err
+        assert "benchmark process" not in err
+    status, err, imported = fresh_command(["bench", "--coding", "xx"], ["multiprocessing.popen_spawn_posix"])
+    assert status == 2 and "unknown --coding 'xx'" in err and imported == []

@@ -141,6 +141,28 @@ def test_scaling_flags(tmp_path, capsys):
     assert not runs.exists(), "a dry run creates nothing"
 
 
+def test_a_budget_that_ends_before_the_first_update_is_refused_before_anything_runs(tmp_path, capsys,
+                                                                                   fresh_command):
+    """The shipped grids take 10k random start steps: `--total-steps 5000` would train nothing, so
+    the command refuses it in one line, in its own flag's terms, before a run folder or a process
+    exists; so is a bad Ray flag, before Ray is imported."""
+    with pytest.raises(UserError, match="ends AntNoContactForces-v5_dan before its first gradient update, at step "
+                                        "10001"):
+        scale(expand_grid(load_grid("paper-main")), total_steps=5000)
+    runs = tmp_path / "runs"
+    assert main(["experiment", "paper-main", "--envs", "Hopper-v5", "--total-steps", "5000", "--runs-dir",
+                 str(runs)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert "--total-steps 5000 ends Hopper-v5_dan before its first gradient update" in err
+    assert "give --total-steps 10001 or more, or a grid file whose [train] sets a smaller start_steps" in err
+    assert not runs.exists()
+    status, err, imported = fresh_command(["experiment", "paper-main", "--backend", "ray", "--cpus-per-task", "0",
+                                           "--runs-dir", str(runs)], ["ray"])
+    assert status == 2 and err.strip() == "mdcsan experiment: error: --cpus-per-task must be at least 1, got 0"
+    assert imported == [] and not runs.exists()
+
+
 def test_one_task_of_a_shipped_grid_with_envs(tmp_path, capsys):
     """`--envs` keeps the configurations of the tasks named, so one task of a grid reproduces with
     one command; a task the grid lacks is refused, listing the grid's tasks."""

@@ -10,6 +10,7 @@ without mdcsan's actor code (:func:`nir_simulate`), on real rollout observations
 ilc-san run and on every ablation; the spiking part (the cycle included) also runs in snnTorch's
 neurons wired by nirtorch's interpreter."""
 
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -344,6 +345,18 @@ def test_an_unwritable_output_path_is_refused(lif_run, tmp_path, capsys):
     assert "does not exist" in refused(capsys, [str(lif_run)], tmp_path / "missing" / "actor.nir")
     assert main(["export-nir", str(lif_run), "--out", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
+
+
+def test_the_time_step_and_the_nir_package_are_checked_before_the_run_is_read(tmp_path, capsys, monkeypatch):
+    """A bad --dt, or no nir package, is what the command says even where the run folder cannot be
+    read: both are checked before the policy is loaded."""
+    missing = tmp_path / "no-such-run"
+    for dt in ("0", "-1e-4", "nan"):
+        err = refused(capsys, [str(missing), f"--dt={dt}"], tmp_path / "actor.nir")
+        assert "the NIR time step must be a positive number of seconds" in err and "not a run folder" not in err
+    monkeypatch.setitem(sys.modules, "nir", None)  # `import nir` raises ImportError
+    err = refused(capsys, [str(missing)], tmp_path / "actor.nir")
+    assert "exporting to NIR needs the nir package" in err
 
 
 # ----- 4. ILC-SAN: the intra-layer term as a recurrent edge, the readout as integrators ----------

@@ -91,3 +91,14 @@ def test_prelearn_takes_the_speed_settings_of_train(tmp_path):
     config = json.loads((out / "run" / "config.json").read_text())
     assert (config["precision"], config["neuron"]) == ("bf16-mixed", "dn-learnable")
     assert learned_thetas(out / "run").shape == (2 * SPIKING_NEURONS, 4)
+
+
+def test_prelearn_refuses_a_run_that_would_not_learn_before_reading_or_importing_anything(tmp_path, fresh_command):
+    """5000 steps under the default 10k random start steps would train nothing to cluster: refused
+    in one line naming the flag, before the output folder is touched and scikit-learn imported."""
+    out = tmp_path / "prelearn"
+    status, err, imported = fresh_command(["prelearn", "--env", "Pendulum-v1", "--total-steps", "5000", "--out",
+                                           str(out)], ["sklearn"])
+    assert status == 2 and err.count("\n") == 1, err
+    assert "--start-steps 10000 is not below --total-steps 5000" in err and "give --start-steps below 5000" in err
+    assert imported == [] and not out.exists()

@@ -157,6 +157,17 @@ def test_a_run_of_two_workers_resumes_exactly_and_refuses_another_layout(tmp_pat
     assert run_state(run, cfg).action == "skip"
 
 
+def test_a_bad_task_is_refused_before_any_worker_starts(tmp_path, capsys):
+    """A run of two workers with a task that does not exist: one line naming the task, and no run
+    folder made (a worker used to find out, and the message offered a --resume that could not help)."""
+    run = tmp_path / "r"
+    assert main(["train", *SHORT, "--env", "Hoper-v5", "--seeds", "0", "1", "--workers", "2", "--total-steps", "100",
+                 "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot make task 'Hoper-v5'" in err and "worker" not in err
+    assert not run.exists()
+
+
 @pytest.mark.slow
 def test_a_failing_worker_stops_the_others_and_is_named(tmp_path, capsys):
     run = tmp_path / "r"

@@ -23,6 +23,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from .config import LONG_RUN_STEPS, TrainConfig, add_flags, given_settings, machine_settings, seed_blocks
+from .envs import check_task
 from .errors import UserError
 from .machine import cpu_cores
 from .train import Trainer, prepare_run
@@ -44,6 +45,20 @@ def bench_config(warmup: int, **settings: Any) -> TrainConfig:
                        eval_every=10 ** 9, start_steps=warmup, progress=False)
 
 
+def check_bench(cfg: TrainConfig, steps: int, warmup: int) -> None:
+    """Raise :class:`UserError` for a benchmark that cannot run: the settings ``cfg``
+    (:func:`bench_config`), ``steps`` timed steps after ``warmup`` random ones."""
+    if not cfg.seeds or steps < 1 or warmup < cfg.batch_size:
+        raise UserError(f"need at least one seed, --steps >= 1 and --warmup >= the batch size ({cfg.batch_size})")
+    cfg.validate()
+
+
+def check_processes(processes: int, seeds: Sequence[int]) -> None:
+    """Raise :class:`UserError` unless ``processes`` can split ``seeds``, one seed each at least."""
+    if processes < 1 or processes > len(seeds):
+        raise UserError(f"--workers must be between 1 and the number of seeds ({len(seeds)}), got {processes}")
+
+
 def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[int] = DEFAULT_SEEDS,
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
@@ -55,13 +70,12 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
     unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
     flat dict of figures (see ``mdcsan bench --help``). ``coding`` and ``neuron``: a spiking actor's
     (None: the actor's own)."""
-    if not seeds or steps < 1 or warmup < batch_size:
-        raise UserError(f"need at least one seed, --steps >= 1 and --warmup >= the batch size ({batch_size})")
-    if threads:
-        torch.set_num_threads(threads)
     cfg = bench_config(warmup, env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
                        eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size, device=device,
                        fused=fused, precision=precision)
+    check_bench(cfg, steps, warmup)
+    if threads:
+        torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory(prefix="mdcsan-bench-") as tmp:
         trainer = prepare_run(cfg, Path(tmp))
         try:
@@ -157,8 +171,7 @@ def benchmark_workers(processes: int, seeds: Sequence[int] = DEFAULT_SEEDS, thre
 
     ``kwargs`` are :func:`benchmark`'s; ``threads`` defaults to the cores divided among the processes.
     """
-    if processes < 1 or processes > len(seeds):
-        raise UserError(f"--workers must be between 1 and the number of seeds ({len(seeds)}), got {processes}")
+    check_processes(processes, seeds)
     threads = threads or max(1, cpu_cores() // processes)
     ctx = multiprocessing.get_context("spawn")
     barrier, results = ctx.Barrier(processes), ctx.Queue()
@@ -245,13 +258,18 @@ def run(args: argparse.Namespace) -> int:
     """``mdcsan bench``: print the figures of :func:`benchmark` (or :func:`benchmark_workers`)."""
     defaults = TrainConfig()
     kwargs = {**{k: getattr(defaults, k) for k in BENCHED}, **BENCH_DEFAULTS, **given_settings(args)}
+    given_workers = kwargs.pop("workers")
+    # every setting checked, and the task made once, before a note is printed or a process started
+    check_bench(bench_config(args.warmup, **kwargs), args.steps, args.warmup)
+    if given_workers is not None:
+        check_processes(given_workers, kwargs["seeds"])
+    check_task(kwargs["env"])
     # what a long training run with these settings would take on this machine
     layout, notes = machine_settings(TrainConfig(**{k: kwargs[k] for k in ("env", "actor", "seeds", "device",
-                                                                            "precision", "workers")},
-                                                 total_steps=LONG_RUN_STEPS))
+                                                                            "precision")},
+                                                 workers=given_workers, total_steps=LONG_RUN_STEPS))
     workers = layout.workers or 1
     kwargs.update(steps=args.steps, warmup=args.warmup, precision=layout.precision)
-    del kwargs["workers"]
     if not args.json:
         for note in notes:
             print(note)

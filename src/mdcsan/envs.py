@@ -112,6 +112,16 @@ def check_spaces(env: gym.Env, env_id: str) -> None:
                         "task to clip its actions to a finite range")
 
 
+def check_task(env_id: str) -> TaskSpec:
+    """Make the task ``env_id`` once (:func:`make_env`'s checks), close it and return its spec: for
+    a command to refuse a bad task in one line before it starts processes that would make it."""
+    env = make_env(env_id)
+    try:
+        return task_spec(env, env_id)
+    finally:
+        env.close()
+
+
 def task_spec(env: gym.Env, env_id: str) -> TaskSpec:
     spec = env.spec
     return TaskSpec(

@@ -155,6 +155,12 @@ def _import_nir():
     return nir
 
 
+def check_dt(dt: float) -> None:
+    """Raise :class:`UserError` unless ``dt``, the NIR time step, is a positive number of seconds."""
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise UserError(f"the NIR time step must be a positive number of seconds, got {dt!r}")
+
+
 def check_exportable(actor: Actor, source: str = "this actor") -> SpikingActor:
     """``actor`` if NIR can express it: a spiking actor (:data:`EXPORTABLE_ACTORS`, with any
     intra-layer connections and readout) whose every layer is :class:`~mdcsan.neurons.LIF` with
@@ -292,8 +298,7 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
             a positive number.
     """
     nir = _import_nir()
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise UserError(f"the NIR time step must be a positive number of seconds, got {dt!r}")
+    check_dt(dt)
     actor = check_exportable(policy.actor, source)
     if actor.n_seeds != 1:
         raise UserError(f"{source} holds {actor.n_seeds} seeds; export one seed's policy")
@@ -454,6 +459,8 @@ def export_nir(run_dir: str | Path, out: str | Path, seed: int | None = None, dt
     if not out.parent.is_dir():
         why = "is not a folder" if out.parent.exists() else "does not exist"
         raise UserError(f"cannot write {out}: {out.parent} {why}")
+    check_dt(dt)  # the time step and the nir package before the policy is read
+    _import_nir()
     policy = load_policy(run_dir, seed)
     file = Path(run_dir) if Path(run_dir).is_file() else policy_path(Path(run_dir), policy.seed)
     stored = torch.load(file, map_location="cpu", weights_only=True)  # load_policy has read it once already

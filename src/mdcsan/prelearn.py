@@ -138,15 +138,16 @@ def prelearn_config(given: dict[str, Any], run_dir: Path | None = None) -> Train
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mdcsan prelearn`` from parsed arguments; prints the centre and the files written."""
-    from .analysis.clustering import PARAMETERS
-
     if args.k < 1:
         raise UserError(f"--k must be at least 1, got {args.k}")
     run_dir = args.out / "run"
     cfg = prelearn_config(given_settings(args), None if args.force else run_dir)
+    cfg.validate()  # before the run folder is read or scikit-learn imported
     status = train_or_resume(cfg, run_dir, args.force)
     if status != 0:
         return status
+    from .analysis.clustering import PARAMETERS
+
     result = cluster_run(run_dir, args.out, args.k)
     per_seed = result["n"] // len(cfg.seeds)
     print(f"k-means with k = {result['k']} over {result['n']} learned parameter vectors ({per_seed} spiking neurons "

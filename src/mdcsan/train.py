@@ -45,6 +45,7 @@ from .config import (
     spell,
 )
 from .critics import TwinCritic
+from .envs import check_task
 from .errors import UserError
 from .evaluate import Evaluator, evaluate_with_rates
 from .runlog import RunLogs
@@ -386,7 +387,10 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
     folder = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
     layout, notes = machine_settings(cfg)
     if layout.workers and layout.workers > 1:
+        # checked here, before any process starts: a worker would find a bad task only after the
+        # run folder was made
         layout.validate()
+        check_task(layout.env)
         if resume is None:
             clear_run_dir(folder, force)
         return run_workers(layout, folder, notes), folder

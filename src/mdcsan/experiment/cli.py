@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "of other `mdcsan train` settings (seeds, total_steps, eval_every, ...).")
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",
-                   help="steps per seed instead of the grid's; evaluation every min(eval_every, N) steps")
+                   help="steps per seed instead of the grid's, more than its random start steps (10000 in the "
+                   "shipped grids); evaluation every min(eval_every, N) steps")
     p.add_argument("--envs", nargs="+", metavar="TASK",
                    help="only the configurations of these of the grid's tasks (default: all), e.g. --envs Hopper-v5")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds instead of the grid's")
@@ -59,7 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``mdcsan experiment`` from parsed arguments; returns the exit status."""
+    """Run ``mdcsan experiment`` from parsed arguments; returns the exit status. Every flag and
+    configuration is checked before a job starts or Ray is imported."""
+    runner: Runner = RayRunner(args.address, args.cpus_per_task) if args.backend == "ray" else LocalRunner()
     grid = load_grid(args.grid)
     configurations = scale(select_tasks(expand_grid(grid), args.envs), args.total_steps, args.seeds)
     jobs = plan(split_seeds(configurations, args.seeds_per_run), args.runs_dir)
@@ -72,7 +75,6 @@ def run(args: argparse.Namespace) -> int:
             if state.action in RUNNABLE:
                 print("    " + shlex.join(["mdcsan", "train", *job.train_args(state.action)]))
         return 0
-    runner: Runner = RayRunner(args.address, args.cpus_per_task) if args.backend == "ray" else LocalRunner()
     result = runner.run_jobs(jobs)
     print(result.summary())
     return result.exit_status

@@ -226,6 +226,12 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
     return Outcome("failed", why, seconds)
 
 
+def check_cpus_per_task(cpus_per_task: int) -> None:
+    """Raise :class:`UserError` unless each configuration may ask for ``cpus_per_task`` CPUs (at least 1)."""
+    if cpus_per_task < 1:
+        raise UserError(f"--cpus-per-task must be at least 1, got {cpus_per_task}")
+
+
 def run_grid_ray(jobs: Sequence[Job], address: str | None = None, cpus_per_task: int = 1,
                  max_retries: int = MAX_RETRIES, echo: Callable[[str], None] = print) -> GridResult:
     """Run the jobs as concurrent Ray tasks (see the module's documentation), reporting each change
@@ -235,9 +241,8 @@ def run_grid_ray(jobs: Sequence[Job], address: str | None = None, cpus_per_task:
     Raises:
         UserError: Ray is not installed, the cluster cannot be reached, or ``cpus_per_task < 1``.
     """
+    check_cpus_per_task(cpus_per_task)
     ray = require_ray()
-    if cpus_per_task < 1:
-        raise UserError(f"--cpus-per-task must be at least 1, got {cpus_per_task}")
     connect = not ray.is_initialized()
     if connect:
         try:
@@ -259,6 +264,9 @@ class RayRunner:
     address: str | None = None
     cpus_per_task: int = 1
     max_retries: int = MAX_RETRIES
+
+    def __post_init__(self) -> None:
+        check_cpus_per_task(self.cpus_per_task)  # before Ray is imported or any job planned
 
     def run_jobs(self, jobs: Sequence[Job], echo: Callable[[str], None] = print) -> GridResult:
         """Run the jobs as concurrent Ray tasks (see :func:`run_grid_ray`)."""
