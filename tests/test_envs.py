@@ -4,8 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from mdcsan.cli import main
 from mdcsan.envs import get_env_state, make_env, make_envs, set_env_state
 from mdcsan.errors import UserError
+from mdcsan.video import select_gl_backend
 
 
 def test_retired_version_names_maintained_one():
@@ -21,6 +23,44 @@ def test_unknown_task():
 def test_discrete_actions_refused():
     with pytest.raises(UserError, match="Box"):
         make_env("CartPole-v1")
+
+
+def inverted_pendulum_pixels(render_mode=None):
+    """InvertedPendulum-v5 observing its own rendered frame, 32 x 32 RGB: an image observation."""
+    env = gym.make("InvertedPendulum-v5", render_mode="rgb_array", width=32, height=32)
+    return gym.wrappers.AddRenderObservation(env, render_only=True)
+
+
+def refused_task(env_id, tmp_path, capsys):
+    """The error `mdcsan train --env ENV_ID` prints, checked to be one line with nothing made."""
+    run_dir = tmp_path / "run"
+    assert main(["train", "--env", env_id, "--total-steps", "100", "--eval-every", "100", "--start-steps", "50",
+                 "--run-dir", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mdcsan train: error: ") and err.count("\n") == 1, err
+    assert not run_dir.exists()
+    return err
+
+
+@pytest.mark.parametrize("env_id, space, expected", [
+    ("FrozenLake-v1", "observation space Discrete(16)", "needs a 1-D Box observation, a vector of numbers"),
+    ("Blackjack-v1", "observation space Tuple(Discrete(32), Discrete(11), Discrete(2))", "not an image, nor a "
+     "discrete or composite space"),
+    ("CartPole-v1", "action space Discrete(2)", "needs a 1-D Box (continuous) action"),
+])
+def test_an_unsupported_space_is_refused_in_one_line(env_id, space, expected, tmp_path, capsys):
+    err = refused_task(env_id, tmp_path, capsys)
+    assert f"{env_id} has {space}" in err and expected in err
+
+
+def test_an_image_observation_is_refused_in_one_line(tmp_path, capsys):
+    try:
+        select_gl_backend()  # rendering the frame that sets the space's shape needs an OpenGL backend
+    except UserError as err:
+        pytest.skip(str(err))
+    gym.register("mdcsan-test/InvertedPendulumPixels-v0", entry_point=inverted_pendulum_pixels)
+    err = refused_task("mdcsan-test/InvertedPendulumPixels-v0", tmp_path, capsys)
+    assert "has observation space Box(0, 255, (32, 32, 3), uint8)" in err and "not an image" in err
 
 
 class UnboundedActions(gym.Env):

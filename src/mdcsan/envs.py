@@ -1,4 +1,9 @@
-"""Making and checking Gymnasium tasks, one per seed, and saving their state for exact resume."""
+"""Making and checking Gymnasium tasks, one per seed, and saving their state for exact resume.
+
+mdcsan trains on a Gymnasium task whose observation is a 1-D Box (a vector of numbers) and whose
+action is a 1-D Box with finite bounds (:func:`check_spaces`); any other task is refused in one
+line when it is made.
+"""
 
 from __future__ import annotations
 
@@ -102,8 +107,9 @@ def check_spaces(env: gym.Env, env_id: str) -> None:
     action."""
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation: choose such a "
-                        "task, or flatten its observations with a wrapper")
+        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation, a vector of "
+                        "numbers (not an image, nor a discrete or composite space): choose such a task, or flatten "
+                        "its observations with a wrapper")
     if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
         raise UserError(f"{env_id} has action space {act}; mdcsan needs a 1-D Box (continuous) action: choose a "
                         "continuous-control task such as Hopper-v5")
