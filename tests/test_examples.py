@@ -1,5 +1,7 @@
-"""The scripts in examples/ run as a user runs them, from a shell, and do what they say."""
+"""The scripts in examples/ and the Python API page's first snippet run as a user runs them, from a shell, and do
+what they say."""
 
+import csv
 import re
 import subprocess
 import sys
@@ -36,3 +38,17 @@ def test_a_trained_lif_actor_goes_to_nir_and_back(tmp_path):
     assert (tmp_path / "example-lif-san.nir").is_file()
     assert "8 nodes (fc_1, fc_2, fc_out, input, lif_1, lif_2, lif_out, output), 7 edges" in out
     assert "pop-det coding, 5 timesteps" in out
+
+
+def test_the_python_api_pages_first_snippet_runs_as_written(tmp_path):
+    """docs/api.md's first snippet, copied as a user copies it, in a fresh folder: it trains, rolls
+    out the policy and prints the episode."""
+    page = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text(encoding="utf-8")
+    snippet = re.search(r"```python\n(.*?)```", page, re.S).group(1)
+    done = subprocess.run([sys.executable, "-c", snippet], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    steps, ret = re.search(r"one episode of (\d+) steps, return (-?[\d.]+)", done.stdout).groups()
+    assert 1 <= int(steps) <= 1000 and float(ret) != 0.0
+    with open(tmp_path / "runs" / "hopper" / "evaluations.csv", newline="") as f:
+        assert [(r["seed"], r["step"]) for r in csv.DictReader(f)] == [("0", "1000"), ("1", "1000"), ("0", "2000"),
+                                                                       ("1", "2000")]

@@ -30,8 +30,8 @@ COMMAND_MODULES = (
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mdcsan",
-        description="Spiking actor networks (MDC-SAN, PopSAN, DAN, Pop-DAN) trained with TD3 on Gymnasium "
-        "MuJoCo tasks, many seeds at once.",
+        description="Spiking actor networks (MDC-SAN, PopSAN, ILC-SAN) and their deep baselines (DAN, Pop-DAN) "
+        "trained with TD3 on Gymnasium MuJoCo tasks, many seeds at once.",
     )
     parser.add_argument("--version", action="version", version=f"mdcsan {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

@@ -49,8 +49,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="print what each configuration needs and its `mdcsan train` command; run nothing")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local: one configuration after another on this machine (default); ray: every configuration "
-                   "as a task of a Ray cluster, concurrently (pip install 'mdcsan[ray]'; the runs folder must be on "
-                   "storage every node sees)")
+                   "as a task of a Ray cluster, concurrently (the ray extra: pip install -e '.[ray]' in the "
+                   "checkout; the runs folder must be on storage every node sees)")
     p.add_argument("--address", metavar="ADDRESS",
                    help="with --backend ray: the Ray cluster to connect to (default: RAY_ADDRESS, else a new local "
                    "Ray instance)")
