@@ -1,4 +1,9 @@
-"""Making and checking Gymnasium tasks, one per seed, and saving their state for exact resume."""
+"""Making and checking Gymnasium tasks, one per seed, and saving their state for exact resume.
+
+mdcsan trains on a Gymnasium task whose observation is a 1-D Box (a vector of numbers) and whose
+action is a 1-D Box with finite bounds (:func:`check_spaces`); any other task is refused in one
+line when it is made.
+"""
 
 from __future__ import annotations
 
@@ -102,14 +107,25 @@ def check_spaces(env: gym.Env, env_id: str) -> None:
     action."""
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation: choose such a "
-                        "task, or flatten its observations with a wrapper")
+        raise UserError(f"{env_id} has observation space {obs}; mdcsan needs a 1-D Box observation, a vector of "
+                        "numbers (not an image, nor a discrete or composite space): choose such a task, or flatten "
+                        "its observations with a wrapper")
     if not isinstance(act, gym.spaces.Box) or len(act.shape) != 1:
         raise UserError(f"{env_id} has action space {act}; mdcsan needs a 1-D Box (continuous) action: choose a "
                         "continuous-control task such as Hopper-v5")
     if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
         raise UserError(f"{env_id} has an unbounded action space {act}; mdcsan needs finite action bounds: wrap the "
                         "task to clip its actions to a finite range")
+
+
+def check_task(env_id: str) -> TaskSpec:
+    """Make the task ``env_id`` once (:func:`make_env`'s checks), close it and return its spec: for
+    a command to refuse a bad task in one line before it starts processes that would make it."""
+    env = make_env(env_id)
+    try:
+        return task_spec(env, env_id)
+    finally:
+        env.close()
 
 
 def task_spec(env: gym.Env, env_id: str) -> TaskSpec:

@@ -214,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         run_dir = args.out / "run"
         cfg = prelearn_config(given_settings(args), None if args.force else run_dir)
+        cfg.validate()  # before the run folder is read or scikit-learn imported
         status = train_or_resume(cfg, run_dir, args.force)
         if status != 0:
             return status
