@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import typing
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -387,20 +386,6 @@ def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:
     if missing:
         raise UserError(f"{path} lacks {', '.join(missing)}: pass a folder written by `mdcsan train`")
     return data
-
-
-def command_record(run_dir: Path, resumed: bool) -> dict[str, list[Any]]:
-    """The commands that made a run, for its ``config.json``: ``command``, the one that started it,
-    kept through every resume, and ``resume_commands``, each command that resumed it since, this
-    process's (``sys.argv``) last. A new run (``resumed=False``) has only its own command."""
-    if not resumed:
-        return {"command": sys.argv, "resume_commands": []}
-    try:
-        previous = read_record(run_dir)
-    except UserError:
-        previous = {}
-    return {"command": previous.get("command", sys.argv),
-            "resume_commands": [*previous.get("resume_commands", []), sys.argv]}
 
 
 def read_config(run_dir: Path) -> TrainConfig:

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from .actors import Actor, make_actor, recorded_options
-from .config import spell
+from .config import read_record, spell
 from .envs import to_bounds
 from .errors import UserError
 from .replay import ReplayStore
@@ -97,16 +97,20 @@ def typed_command(argv: Sequence[str], run_dir: Path) -> list[str]:
     return [name, *(relative(t) for t in argv[1:])]
 
 
-def portable_commands(record: dict[str, list[Any]], run_dir: Path) -> dict[str, list[Any]]:
-    """The commands of :func:`~mdcsan.config.command_record` (``command``, ``resume_commands``)
-    with this process's own, ``sys.argv``, as :func:`typed_command` writes it; the commands of
-    earlier processes, read from the run's config.json, stay as they were recorded."""
+def command_record(run_dir: Path, resumed: bool) -> dict[str, list[Any]]:
+    """The commands that made a run, for its ``config.json``: ``command``, the one that started it,
+    kept through every resume, and ``resume_commands``, each command that resumed it since, this
+    process's last. This process's command is ``sys.argv`` as :func:`typed_command` writes it; the
+    commands of earlier processes stay as their config.json recorded them. A new run
+    (``resumed=False``) has only its own command."""
     mine = typed_command(sys.argv, run_dir)
-
-    def own(command: list[Any]) -> list[Any]:
-        return mine if command == sys.argv else command
-
-    return {"command": own(record["command"]), "resume_commands": [own(c) for c in record["resume_commands"]]}
+    if not resumed:
+        return {"command": mine, "resume_commands": []}
+    try:
+        previous = read_record(run_dir)
+    except UserError:
+        previous = {}
+    return {"command": previous.get("command", mine), "resume_commands": [*previous.get("resume_commands", []), mine]}
 
 
 def fsync_dir(path: Path) -> None:

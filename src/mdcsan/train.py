@@ -36,7 +36,6 @@ from .config import (
     RESUMABLE_CHANGES,
     TrainConfig,
     add_flags,
-    command_record,
     flag_name,
     given_settings,
     keyword_spelling,
@@ -49,7 +48,7 @@ from .envs import check_task
 from .errors import UserError
 from .evaluate import Evaluator, actor_act, evaluate_with_rates
 from .runlog import RunLogs
-from .runs import policy_path, portable_commands, save_policy, versions, write_json
+from .runs import command_record, policy_path, save_policy, versions, write_json
 from .td3 import TD3, TD3Config
 from .torch_ops import compile_static
 from .workers import run_workers
@@ -137,15 +136,15 @@ class Trainer:
 
     def config_record(self, resumed: bool) -> dict[str, Any]:
         """What ``config.json`` holds: the settings, the task's sizes, the software versions and the
-        commands that made the run (:func:`~mdcsan.config.command_record`, as typed in the runs
-        folder: :func:`~mdcsan.runs.portable_commands`; read it before the folder's config.json is
+        commands that made the run (:func:`~mdcsan.runs.command_record`, as typed in the runs
+        folder; read it before the folder's config.json is
         written again)."""
         spec = self.collect.spec
         return {**dataclasses.asdict(self.cfg), "actor_options": self.actor.options,
                 "actor_lr_used": self.td3.cfg.actor_lr, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
                 "act_low": spec.act_low.tolist(), "act_high": spec.act_high.tolist(),
                 "max_episode_steps": spec.max_episode_steps, "versions": versions(),
-                **portable_commands(command_record(self.run_dir, resumed), self.run_dir)}
+                **command_record(self.run_dir, resumed)}
 
     def start(self) -> None:
         """Seed the run and reset every task: the state of step 0 of a new run. Numpy's and

@@ -30,7 +30,6 @@ from .checkpoint import checkpoint_step
 from .config import (
     RESUMABLE_CHANGES,
     TrainConfig,
-    command_record,
     continue_command,
     read_record,
     seed_blocks,
@@ -40,7 +39,7 @@ from .errors import UserError
 from .experiment import exit_reason
 from .machine import cpu_cores
 from .runlog import RunLogs
-from .runs import merge_worker_folders, portable_commands, read_csv, versions, worker_dirs, write_json
+from .runs import command_record, merge_worker_folders, read_csv, versions, worker_dirs, write_json
 
 #: Seconds between two merges of the blocks' logs into the run folder (and progress bar updates).
 MERGE_EVERY_S = 10.0
@@ -79,7 +78,7 @@ def worker_commands(cfg: TrainConfig, run_dir: Path) -> list[list[str]]:
 
 def run_record(cfg: TrainConfig, run_dir: Path, commands: dict[str, list[Any]]) -> dict[str, Any]:
     """The run's ``config.json``: the first block's record (the task's sizes, the actor's options)
-    with the whole run's settings, seed blocks and ``commands`` (:func:`~mdcsan.runs.portable_commands`
+    with the whole run's settings, seed blocks and ``commands`` (:func:`~mdcsan.runs.command_record`
     of the run folder); the settings alone until that block wrote one."""
     blocks = worker_dirs(run_dir, cfg.workers or 1)
     first = read_record(blocks[0]) if (blocks[0] / "config.json").is_file() else {}
@@ -131,7 +130,7 @@ def run_workers(cfg: TrainConfig, run_dir: Path, notes: Sequence[str] = ()) -> i
     commands = worker_commands(cfg, run_dir)
     drop_rows_past_checkpoints(blocks, seed_blocks(cfg.seeds, len(blocks)))
     resumed = sum("--resume" in c for c in commands)
-    record = portable_commands(command_record(run_dir, resumed=resumed > 0), run_dir)
+    record = command_record(run_dir, resumed=resumed > 0)
     write_json(run_dir / "config.json", run_record(cfg, run_dir, record))
     for note in notes:
         log_line(run_dir, note)
