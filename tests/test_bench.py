@@ -70,3 +70,10 @@ def test_bench_checks_its_settings_and_task_before_it_prints_or_starts_a_process
         assert "benchmark process" not in err
     status, err, imported = fresh_command(["bench", "--coding", "xx"], ["multiprocessing.popen_spawn_posix"])
     assert status == 2 and "unknown --coding 'xx'" in err and imported == []
+
+
+def test_bench_times_the_algorithm_asked_for(capsys):
+    assert main(["bench", "--env", "Pendulum-v1", "--actor", "dan", "--algo", "sac", "--seeds", "0", "1", "--steps",
+                 "10", "--warmup", "100", "--no-fused", "--workers", "1", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["algo"], r["seeds"]) == ("sac", 2) and r["update_gflop"] > 0

@@ -36,11 +36,15 @@ def test_compiled_acting_step_equals_plain(name, neuron):
     options = {"neuron": neuron, "hidden_sizes": (16, 16)} if neuron else {"hidden_sizes": (16, 16)}
     actor = make_actor(name, OBS, ACT, seeds=SEEDS, **options)
     norm = _norm()
-    plain = ActingStep(actor.forward_with_stats, norm, compiled=False, device_type="cpu")
-    compiled = ActingStep(actor.forward_with_stats, norm, compiled=True, device_type="cpu")
+
+    def behaviour(obs):  # TD3's and DDPG's: the actor's action, nothing else for exploration
+        return (*actor.forward_with_stats(obs), ())
+
+    plain = ActingStep(behaviour, norm, compiled=False, device_type="cpu")
+    compiled = ActingStep(behaviour, norm, compiled=True, device_type="cpu")
     for scale in (1.0, 8.0):
         raw = torch.randn(len(SEEDS), OBS, generator=torch.Generator().manual_seed(int(scale))) * scale
-        (a, diag), (b, diag_c) = plain(raw), compiled(raw)
+        (a, diag, _), (b, diag_c, _) = plain(raw), compiled(raw)
         with torch.no_grad():
             expected, stats = actor.forward_with_stats(norm.normalize(raw).unsqueeze(1))
         torch.testing.assert_close(a, expected[:, 0], rtol=0, atol=0)

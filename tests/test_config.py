@@ -80,3 +80,24 @@ def test_errors_name_keywords_from_python_and_flags_from_the_command_line(tmp_pa
     # the Python spelling ends with the call
     with pytest.raises(UserError, match="--total-steps must be a positive number"):
         TrainConfig(total_steps=0).validate()
+
+
+def test_a_setting_of_another_algorithm_is_refused_naming_the_algorithms_that_take_it(capsys):
+    """TD3's target smoothing and delay, DDPG's and TD3's exploration noise, SAC's log-std head: a
+    value other than the default given to an algorithm that does not take it is refused in one
+    line; the defaults pass (they are recorded for every run)."""
+    for algo in ("td3", "ddpg", "sac"):
+        TrainConfig(**VALID, algo=algo).validate()
+    TrainConfig(**VALID, algo="ddpg", expl_noise=0.2).validate()
+    TrainConfig(**VALID, algo="sac", log_std="popsan").validate()
+    for settings, message in (
+            ({"algo": "sac", "policy_delay": 3}, "--policy-delay applies to --algo td3, not to sac: leave it out"),
+            ({"algo": "ddpg", "policy_noise": 0.1, "noise_clip": 0.2},
+             "--policy-noise applies to --algo td3; --noise-clip applies to --algo td3, not to ddpg: leave them out"),
+            ({"algo": "sac", "expl_noise": 0.3}, "--expl-noise applies to --algo td3 or ddpg, not to sac"),
+            ({"log_std": "popsan"}, "--log-std applies to --algo sac, not to td3")):
+        with pytest.raises(UserError) as refused:
+            TrainConfig(**VALID, **settings).validate()
+        assert message in str(refused.value) and "\n" not in str(refused.value)
+    assert main(["train", "--algo", "ppo", "--total-steps", "10", "--eval-every", "5"]) == 2
+    assert "unknown --algo 'ppo'; choose one of: td3, ddpg, sac" in capsys.readouterr().err

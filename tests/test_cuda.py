@@ -20,12 +20,12 @@ import torch
 
 import mdcsan
 from mdcsan.actors import make_actor
+from mdcsan.algorithms.td3 import TD3, TD3Config
 from mdcsan.bench import benchmark
 from mdcsan.cli import main
 from mdcsan.config import resolve_config
-from mdcsan.critics import TwinCritic
+from mdcsan.critics import Critics
 from mdcsan.replay import Batch, RunningNorm
-from mdcsan.td3 import TD3, TD3Config
 from mdcsan.train import prepare_run
 
 pytestmark = [pytest.mark.cuda,
@@ -48,7 +48,7 @@ def build(name: str, neuron: str | None, device: str, dtype: torch.dtype = torch
     if neuron:
         options["neuron"] = neuron
     actor = make_actor(name, obs_dim, act_dim, seeds=(0, 1), **options).to(device, dtype)
-    critic = TwinCritic(obs_dim, act_dim, (0, 1), **({"hidden_sizes": (16, 16)} if small else {})).to(device, dtype)
+    critic = Critics(obs_dim, act_dim, (0, 1), **({"hidden_sizes": (16, 16)} if small else {})).to(device, dtype)
     norm = RunningNorm(2, obs_dim, device)
     norm.update(torch.randn(2, obs_dim, generator=torch.Generator().manual_seed(5)).to(device))
     return TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1, **td3_options))
@@ -161,7 +161,7 @@ def test_checkpoint_written_on_cuda_resumes_on_cuda_and_on_cpu(cuda_run, tmp_pat
         cfg = resolve_config({"total_steps": 150, "device": device, "progress": False}, run)
         trainer = prepare_run(cfg, run, resume=True)
         try:
-            td3 = trainer.td3
+            td3 = trainer.algorithm
             assert trainer.step == 100 and td3.updates == state["td3"]["updates"]
             for net in NETS:
                 for k, v in getattr(td3, net).state_dict().items():

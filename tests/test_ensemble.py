@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch._inductor.utils import run_and_get_code
 
-from mdcsan.critics import TwinCritic
+from mdcsan.critics import Critics
 from mdcsan.ensemble import EnsembleLinear, _ReLU, seed_generators
 
 
@@ -28,9 +28,9 @@ def test_relu_equals_torch_relu_forward_and_backward(dtype):
 def test_compiled_frozen_critic_keeps_relu_masks_in_float():
     """In the actor's loss the critic is frozen, so its ReLU backward needs only the masks. The
     compiled forward and backward must not store or load them as bool tensors (TorchInductor's CPU
-    code moves bool tensors several times slower than the layer's matrix product: the fast path
-    ``benchmarks/relu_mask.py`` measures)."""
-    critic = TwinCritic(5, 2, (0, 1), hidden_sizes=(32, 32)).requires_grad_(False)
+    code moves bool tensors several times slower than the layer's matrix product, as measured in
+    ``benchmarks/results/history/2026-12-13.md``)."""
+    critic = Critics(5, 2, (0, 1), hidden_sizes=(32, 32)).requires_grad_(False)
     obs, act = torch.randn(2, 8, 5), torch.randn(2, 8, 2, requires_grad=True)
     q1 = torch.compile(critic.q1, dynamic=False)
 

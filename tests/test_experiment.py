@@ -353,3 +353,25 @@ def test_pop_outputs_multiply_pop_dan_only_and_name_its_folders(tmp_path):
     path.write_text('tasks = ["Hopper-v5"]\nactors = ["pop-dan"]\n[train]\npop_output = "linear"\n')
     with pytest.raises(UserError, match="'pop_output' is set by the grid's"):
         expand_grid(load_grid(path))
+
+
+def test_algos_multiply_the_configurations_and_name_their_folders_past_td3(tmp_path):
+    """``algos`` multiplies every configuration; TD3's run folders keep the names they had, the
+    others end in the algorithm (and SAC's non-default log-std head); a setting of some algorithms
+    only is dropped for the others, and ``algo`` is the grid's, not [train]'s."""
+    path = tmp_path / "g.toml"
+    path.write_text('tasks = ["Hopper-v5"]\nactors = ["dan", "mdc-san"]\nalgos = ["td3", "sac", "ddpg"]\n'
+                    '[train]\npolicy_delay = 3\nlog_std = "popsan"\n')
+    configurations = expand_grid(load_grid(path))
+    assert [(c.name, c.train.algo, c.train.policy_delay, c.train.log_std) for c in configurations] == [
+        ("Hopper-v5_dan", "td3", 3, "spiking"), ("Hopper-v5_dan_sac-popsan", "sac", 2, "popsan"),
+        ("Hopper-v5_dan_ddpg", "ddpg", 2, "spiking"), ("Hopper-v5_mdc-san_pop_dn", "td3", 3, "spiking"),
+        ("Hopper-v5_mdc-san_pop_dn_sac-popsan", "sac", 2, "popsan"),
+        ("Hopper-v5_mdc-san_pop_dn_ddpg", "ddpg", 2, "spiking")]
+    assert run_name(TrainConfig(actor="dan", algo="sac")) == "Hopper-v5_dan_sac"
+    assert [c.name for c in expand_grid({"name": "g", "tasks": ["Hopper-v5"], "actors": ["dan"]})] == ["Hopper-v5_dan"]
+    for text, message in (('algos = ["ppo"]', r"unknown algos \['ppo'\]; choose among: td3, ddpg, sac"),
+                          ('[train]\nalgo = "sac"', "'algo' is set by the grid's tasks, actors, algos")):
+        path.write_text(f'tasks = ["Hopper-v5"]\nactors = ["dan"]\n{text}\n')
+        with pytest.raises(UserError, match=message):
+            expand_grid(load_grid(path))

@@ -15,18 +15,18 @@ import torch
 
 import mdcsan
 from mdcsan.actors import ACTORS, CONNECTIONS, IntraLayer, actor_options, make_actor, select_member
+from mdcsan.algorithms.td3 import TD3, TD3Config
 from mdcsan.analysis import energy
 from mdcsan.analysis.energy import E_AC_PJ, E_MAC_PJ, actor_ops, energy_table
 from mdcsan.analysis.report import configuration_label
 from mdcsan.cli import main
 from mdcsan.coding import READOUTS, integrator_voltages, voltage_readout
 from mdcsan.config import TrainConfig
-from mdcsan.critics import TwinCritic
+from mdcsan.critics import Critics
 from mdcsan.ensemble import seed_generators
 from mdcsan.errors import UserError
 from mdcsan.neurons import DN, LIF, LearnableDN, recurrent_input, run_layer, run_layer_fast
 from mdcsan.replay import Batch, RunningNorm
-from mdcsan.td3 import TD3, TD3Config
 
 OBS, ACT = 5, 2
 SMALL = {"hidden_sizes": (16, 12), "pop_size": 3, "out_pop_size": 4}
@@ -298,7 +298,7 @@ def test_compiled_update_equals_plain():
     runs = []
     for compiled in (False, True):
         actor = make_actor("ilc-san", OBS, ACT, seeds=seeds, **options).double()
-        critic = TwinCritic(OBS, ACT, seeds, hidden_sizes=(16, 16)).double()
+        critic = Critics(OBS, ACT, seeds, hidden_sizes=(16, 16)).double()
         norm = RunningNorm(2, OBS)
         norm.update(torch.randn(2, OBS, generator=torch.Generator().manual_seed(5)))
         td3 = TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from mdcsan.cli import main
@@ -95,13 +96,16 @@ def steps_logged(run_dir: Path) -> int:
         return 0
 
 
-def test_sigkill_at_a_random_moment_then_resume_is_the_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_sigkill_at_a_random_moment_then_resume_is_the_uninterrupted_run(tmp_path, algo):
     """Hopper-v5 (MuJoCo state), MDC-SAN, 2 seeds, a checkpoint every 50 steps, a ring buffer
     smaller than the run (wrap-around, chunks dropped): killed at a random moment after the first
-    checkpoint (during a step, an evaluation, a log row or a checkpoint), then resumed."""
+    checkpoint (during a step, an evaluation, a log row or a checkpoint), then resumed. With TD3
+    (the default), and with SAC (its log-std head, entropy coefficients and their optimisers)."""
     ref, victim = tmp_path / "ref", tmp_path / "victim"
-    reference = subprocess.Popen(train_cmd("--run-dir", ref, *HOPPER), env=ENV, stderr=subprocess.PIPE, text=True)
-    proc = subprocess.Popen(train_cmd("--run-dir", victim, *HOPPER), env=ENV, stderr=subprocess.PIPE, text=True)
+    flags = HOPPER + ([] if algo == "td3" else ["--algo", algo])
+    reference = subprocess.Popen(train_cmd("--run-dir", ref, *flags), env=ENV, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(train_cmd("--run-dir", victim, *flags), env=ENV, stderr=subprocess.PIPE, text=True)
     rng = random.Random()
     # a random progress row (every 25 steps) from the first checkpoint on, then a random fraction of a row
     row, jitter = rng.randrange(2, 7), rng.uniform(0.0, 0.3)

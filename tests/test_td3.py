@@ -6,14 +6,15 @@ import pytest
 import torch
 
 from mdcsan.actors import make_actor
-from mdcsan.critics import TwinCritic
+from mdcsan.algorithms.optim import AdamStep
+from mdcsan.algorithms.td3 import TD3, TD3Config
+from mdcsan.critics import Critics
 from mdcsan.replay import Batch, RunningNorm
-from mdcsan.td3 import TD3, AdamStep, TD3Config
 
 
 def build(name="dan", seeds=(0, 1, 2), obs_dim=5, act_dim=2):
     actor = make_actor(name, obs_dim, act_dim, seeds=seeds)
-    critic = TwinCritic(obs_dim, act_dim, seeds)
+    critic = Critics(obs_dim, act_dim, seeds)
     norm = RunningNorm(len(seeds), obs_dim)
     norm.update(torch.randn(len(seeds), obs_dim, generator=torch.Generator().manual_seed(5)))
     return TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))
@@ -97,7 +98,7 @@ def test_policy_delay_and_polyak():
 def test_bf16_mixed_update_tracks_fp32():
     """bf16 matrix products with fp32 weights, optimiser and neuron state: the first update's
     losses agree with fp32's to bf16 accuracy, and parameters and losses stay fp32."""
-    from mdcsan.td3 import TD3Config
+    from mdcsan.algorithms.td3 import TD3Config
 
     results = []
     for precision in ("fp32", "bf16-mixed"):
@@ -118,7 +119,7 @@ def test_compiled_bf16_mixed_update_tracks_the_plain_fp32_one_on_this_cpu():
     run in bf16), against the plain fp32 update: its first losses agree to bf16 accuracy, within
     the tolerances of the eager check above, whatever bf16 arithmetic this CPU has (AMX tiles,
     AVX-512 BF16 dot products, or oneDNN's emulation), and parameters stay fp32."""
-    from mdcsan.td3 import TD3Config
+    from mdcsan.algorithms.td3 import TD3Config
 
     results = []
     for precision, compiled in (("fp32", False), ("bf16-mixed", True)):
@@ -138,7 +139,7 @@ def test_compiled_bf16_mixed_update_tracks_the_plain_fp32_one_on_this_cpu():
 def test_unknown_precision():
     import pytest
 
-    from mdcsan.td3 import TD3Config
+    from mdcsan.algorithms.td3 import TD3Config
 
     b = build()
     with pytest.raises(ValueError, match="fp32, bf16-mixed"):
@@ -157,7 +158,7 @@ def test_compiled_update_equals_plain(name, neuron):
     runs = []
     for compiled in (False, True):
         actor = make_actor(name, 5, 2, seeds=seeds, **options).double()
-        critic = TwinCritic(5, 2, seeds, hidden_sizes=(16, 16)).double()
+        critic = Critics(5, 2, seeds, hidden_sizes=(16, 16)).double()
         norm = RunningNorm(2, 5)
         norm.update(torch.randn(2, 5, generator=torch.Generator().manual_seed(5)))
         td3 = TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))

@@ -9,9 +9,9 @@ import torch
 
 from mdcsan import torch_ops
 from mdcsan.actors import make_actor
-from mdcsan.critics import TwinCritic
+from mdcsan.algorithms.td3 import TD3, TD3Config
+from mdcsan.critics import Critics
 from mdcsan.replay import Batch, RunningNorm
-from mdcsan.td3 import TD3, TD3Config
 
 #: Parameters after Adam steps, fast path against fallback (float32): the fused kernel rounds differently.
 ADAM_TOLERANCE = {"rtol": 1e-5, "atol": 1e-7}
@@ -126,7 +126,7 @@ def td3_run(name, public_only, monkeypatch, updates=3, compiled_public=None):
     monkeypatch.setattr(torch_ops, "public_only", public_only if compiled_public is None else compiled_public)
     seeds, options = (0, 1), {"hidden_sizes": (16,), "timesteps": 3, "pop_size": 3, "out_pop_size": 4}
     actor = make_actor(name, 5, 2, seeds=seeds, **(options if name != "dan" else {"hidden_sizes": (16,)}))
-    critic = TwinCritic(5, 2, seeds, hidden_sizes=(16, 16))
+    critic = Critics(5, 2, seeds, hidden_sizes=(16, 16))
     norm = RunningNorm(2, 5)
     norm.update(torch.randn(2, 5, generator=torch.Generator().manual_seed(5)))
     td3 = TD3(actor, critic, norm, TD3Config(actor_lr=1e-3, policy_delay=1))

@@ -253,3 +253,36 @@ def test_training_from_python_takes_the_clis_settings_and_checks(tmp_path):
         mdcsan.train_run(base, tmp_path / "y", total_steps=60)
     with pytest.raises(mdcsan.UserError, match="not a config"):
         mdcsan.train_run(base, resume=run)
+
+
+@pytest.mark.parametrize("algo, actor", [("sac", "mdc-san"), ("ddpg", "dan")])
+def test_another_algorithm_is_recorded_evaluated_by_its_mean_action_and_kept_on_resume(tmp_path, capsys, monkeypatch,
+                                                                                     algo, actor):
+    """``--algo`` is recorded in config.json and the checkpoint (its state under its name); its
+    progress rows carry its own metrics; the saved policies are the actor's deterministic (SAC:
+    mean) action, which `mdcsan eval` evaluates as training did; the default folder names the
+    algorithm; a resume continues it and refuses another algorithm in one line."""
+    import torch
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", *SHORT, "--env", "Pendulum-v1", "--actor", actor, "--algo", algo, "--seeds", "0", "1"]) == 0
+    run_dir = tmp_path / "runs" / f"Pendulum-v1-{actor}-{algo}"
+    config = json.loads((run_dir / "config.json").read_text())
+    assert (config["algo"], config["log_std"]) == (algo, "spiking")
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert state["config"]["algo"] == algo and "td3" not in state
+    assert state[algo]["updates"] == sum(1 for s in range(1, 241) if s > 80)
+    progress = rows(run_dir / "progress.csv")
+    extra = ["ent_coef", "entropy"] if algo == "sac" else []
+    assert list(progress[0])[-2:] == (extra or ["act_saturated", "obs_clipped"])
+    assert all(np.isfinite(float(r[k])) for r in progress[2:] for k in ["critic_loss", "actor_loss", *extra])
+    saved = [float(r[k]) for r in rows(run_dir / "evaluations.csv") if r["step"] == "240"
+             for k in ("return_mean", "return_std", "length_mean")]
+    again = mdcsan.evaluate.evaluate_run(run_dir)
+    assert [again[s][k] for s in (0, 1) for k in ("return_mean", "return_std", "length_mean")] == saved
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run_dir), "--algo", "td3", "--total-steps", "360"]) == 2
+    err = capsys.readouterr().err
+    assert f"--algo (run: '{algo}', given: 'td3')" in err and err.count("\n") == 1
+    assert main(["train", "--resume", str(run_dir), "--total-steps", "360", "--no-progress"]) == 0
+    assert [r["step"] for r in rows(run_dir / "evaluations.csv")][-2:] == ["360", "360"]

@@ -87,11 +87,33 @@ class Actor(nn.Module, abc.ABC):
         first hidden layer to the output; empty for an actor without learnable neurons."""
         return {}
 
-    @abc.abstractmethod
     def pre_action(self, obs: Tensor,
                    generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """The pre-tanh action ``[E, B, act_dim]`` for normalised observations ``[E, B, obs_dim]``,
+        and the firing rates of :meth:`forward_with_stats`: the actor's :meth:`decode` of its
+        :meth:`features`."""
+        features, stats = self.features(obs, generator)
+        return self.decode(features), stats
+
+    @abc.abstractmethod
+    def features(self, obs: Tensor,
+                 generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """What the actor's decoder reads, for normalised observations ``[E, B, obs_dim]``: the
+        last hidden layer ``[E, B, H]`` (``dan``), the output units ``[E, B, M * J_out]``
+        (``pop-dan``), the output populations' spikes ``[E, T, B, M * J_out]`` (spiking actors);
         and the firing rates of :meth:`forward_with_stats`."""
+
+    @abc.abstractmethod
+    def decode(self, features: Tensor, head: nn.Module | None = None) -> Tensor:
+        """The pre-tanh action ``[E, B, act_dim]`` from :meth:`features`, by the actor's own readout,
+        or by ``head``, another decoder of the same kind (:meth:`decoder_head`)."""
+
+    @abc.abstractmethod
+    def decoder_head(self, generators: Sequence[torch.Generator]) -> nn.Module:
+        """A second decoder of :meth:`features` of the actor's kind, with parameters of its own
+        (member k drawn from ``generators[k]``), for :meth:`decode`: a linear layer on the last
+        hidden layer (``dan``), a group decoder on the output units or populations (``pop-dan``,
+        spiking actors). SAC's ``spiking`` log-std reads the actor through one."""
 
 
 class DAN(Actor):
@@ -107,9 +129,15 @@ class DAN(Actor):
         gens = seed_generators(self.seeds, "actor")
         self.mlp = EnsembleMLP([obs_dim, *hidden_sizes, act_dim], gens)
 
-    def pre_action(self, obs, generator=None):
+    def features(self, obs, generator=None):
         self.check_obs(obs)
-        return self.mlp(obs), {}
+        return self.mlp.hidden(obs), {}
+
+    def decode(self, features, head=None):
+        return (self.mlp.layers[-1] if head is None else head)(features)
+
+    def decoder_head(self, generators):
+        return EnsembleLinear(self.mlp.layers[-1].in_features, self.act_dim, generators)
 
 
 #: Readings of Pop-DAN's M x J output units, the layer the group decoder reads (docs/design.md,
@@ -154,9 +182,15 @@ class PopDAN(Actor):
         self.output_units = POP_OUTPUTS[pop_output]
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
 
-    def pre_action(self, obs, generator=None):
+    def features(self, obs, generator=None):
         self.check_obs(obs)
-        return self.decoder(self.output_units(self.mlp(self.encoder(obs)))), {}
+        return self.output_units(self.mlp(self.encoder(obs))), {}
+
+    def decode(self, features, head=None):
+        return (self.decoder if head is None else head)(features)
+
+    def decoder_head(self, generators):
+        return GroupDecoder(self.act_dim, self.decoder.group_size, generators)
 
 
 #: ILC-SAN's intra-layer connections of the output populations and its ablations (docs/design.md,
@@ -359,11 +393,11 @@ class SpikingActor(Actor):
             return a.unsqueeze(1).expand(a.shape[0], self.timesteps, *a.shape[1:])
         return spike_trains(a, self.coding, self.timesteps, self.det_threshold, generator)
 
-    def pre_action(self, obs: Tensor,
-                   generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
-        """The pre-tanh action ``[E, B, act_dim]`` and the firing rates ``{layer: [E, B]}`` of
-        :meth:`forward_with_stats`; with intra-layer weights and T > 1 also ``output_fed_back``,
-        the output rate over steps 1..T-1, whose spikes the weights feed back."""
+    def features(self, obs: Tensor,
+                 generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """The output populations' spikes ``[E, T, B, M * J_out]`` and the firing rates
+        ``{layer: [E, B]}`` of :meth:`forward_with_stats`; with intra-layer weights and T > 1 also
+        ``output_fed_back``, the output rate over steps 1..T-1, whose spikes the weights feed back."""
         self.check_obs(obs)
         e, b, _ = obs.shape
         t = self.timesteps
@@ -390,19 +424,24 @@ class SpikingActor(Actor):
                 constant = False
         if recurrent is not None and t > 1:
             stats["output_fed_back"] = spikes[:, :-1].detach().mean(dim=(1, 3))
-        return self.decode(spikes), stats
+        return spikes, stats
 
-    def decode(self, spikes: Tensor) -> Tensor:
-        """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``:
-        ``rate``, the group decoder of the firing rates; otherwise the group decoder of each
-        step's spikes, ``I_t = D_m . O_t,m + d_m``, integrated by non-spiking neurons whose voltage
-        statistic is read (docs/design.md, 'ILC-SAN: non-spiking readout'). With ``readout_decay``
-        1 and ``last`` this is exactly T times ``rate``'s value, computed from spike counts."""
+    def decode(self, features: Tensor, head: nn.Module | None = None) -> Tensor:
+        """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``
+        through the group decoder (``head`` in place of the actor's own, when given): ``rate``,
+        the decoder of the firing rates; otherwise the decoder of each step's spikes,
+        ``I_t = D_m . O_t,m + d_m``, integrated by non-spiking neurons whose voltage statistic is
+        read (docs/design.md, 'ILC-SAN: non-spiking readout'). With ``readout_decay`` 1 and
+        ``last`` this is exactly T times ``rate``'s value, computed from spike counts."""
+        decoder = self.decoder if head is None else head
         if self.readout == "rate":
-            return self.decoder(spikes.mean(dim=1))  # firing rate over T: [E, B, M * J_out]
-        e, t, b, n = spikes.shape
-        currents = self.decoder(spikes.reshape(e, t * b, n)).view(e, t, b, -1)
+            return decoder(features.mean(dim=1))  # firing rate over T: [E, B, M * J_out]
+        e, t, b, n = features.shape
+        currents = decoder(features.reshape(e, t * b, n)).view(e, t, b, -1)
         return voltage_readout(integrator_voltages(currents, self.readout_decay), self.readout)
+
+    def decoder_head(self, generators: Sequence[torch.Generator]) -> nn.Module:
+        return GroupDecoder(self.act_dim, self.decoder.group_size, generators)
 
     def trace(self, obs: Tensor, generator: torch.Generator | None = None) -> list[list[Any]]:
         """Algorithm 1 literally (for ILC-SAN, docs/design.md, 'ILC-SAN: order of operations in a

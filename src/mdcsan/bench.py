@@ -1,7 +1,7 @@
 """``mdcsan bench``: steady-state training throughput, where the time goes, memory and GFLOP/s.
 
-It runs the training loop's own pieces (``Trainer.act``, ``Trainer.env_step``, the TD3 update on a
-sampled batch) after a warm-up that fills the replay store and compiles what is compiled, then
+It runs the training loop's own pieces (acting, the tasks' step, the algorithm's update on a
+sampled batch: TD3's, or ``--algo``'s) after a warm-up that fills the replay store and compiles what is compiled, then
 times ``--steps`` environment steps with one gradient step each, and one evaluation.
 """
 
@@ -31,8 +31,8 @@ from .train import Trainer, prepare_run
 #: The seeds ``mdcsan bench`` trains together unless told otherwise.
 DEFAULT_SEEDS = tuple(range(10))
 #: The training settings ``mdcsan bench`` takes, as flags of ``mdcsan train``.
-BENCHED = ("env", "actor", "coding", "neuron", "seeds", "batch_size", "buffer_size", "eval_episodes", "device",
-           "precision", "fused", "workers")
+BENCHED = ("env", "actor", "algo", "log_std", "coding", "neuron", "seeds", "batch_size", "buffer_size", "eval_episodes",
+           "device", "precision", "fused", "workers")
 #: Where ``mdcsan bench``'s defaults differ from training's.
 BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
@@ -63,16 +63,17 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
               buffer_size: int = TrainConfig.buffer_size, coding: str | None = None, neuron: str | None = None,
+              algo: str = TrainConfig.algo, log_std: str = TrainConfig.log_std,
               ready: Callable[[], object] | None = None) -> dict[str, Any]:
     """Measure ``steps`` training steps of ``seeds`` trained together after ``warmup`` random
     steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
     called between the warm-up and the timed steps. The replay store has training's capacity
     unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
     flat dict of figures (see ``mdcsan bench --help``). ``coding`` and ``neuron``: a spiking actor's
-    (None: the actor's own)."""
-    cfg = bench_config(warmup, env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
-                       eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size, device=device,
-                       fused=fused, precision=precision)
+    (None: the actor's own); ``algo`` and ``log_std``: the algorithm (:mod:`mdcsan.algorithms`)."""
+    cfg = bench_config(warmup, env=env, actor=actor, algo=algo, log_std=log_std, coding=coding, neuron=neuron,
+                       seeds=list(seeds), eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size,
+                       device=device, fused=fused, precision=precision)
     check_bench(cfg, steps, warmup)
     if threads:
         torch.set_num_threads(threads)
@@ -90,18 +91,18 @@ def _sync(device: torch.device) -> None:
 
 
 def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], object] | None) -> dict[str, Any]:
-    cfg, dev, td3 = trainer.cfg, trainer.device, trainer.td3
+    cfg, dev, algorithm = trainer.cfg, trainer.device, trainer.algorithm
 
     def one_step(times: dict[str, float] | None) -> None:
         t0 = time.perf_counter()
-        a, _ = trainer.collect.act(trainer.acting, trainer.step)
+        a, _ = trainer.collect.act(trainer.acting, algorithm.explore, trainer.step)
         _sync(dev)
         t1 = time.perf_counter()
         trainer.collect.step(a, trainer.step + 1)
         trainer.step += 1
         t2 = time.perf_counter()
         if trainer.step > cfg.start_steps:
-            td3.update(trainer.replay.sample(cfg.batch_size))
+            algorithm.update(trainer.replay.sample(cfg.batch_size))
             _sync(dev)
         t3 = time.perf_counter()
         if times is not None:
@@ -124,7 +125,7 @@ def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], obje
     # counted after the timed steps: compiled code runs slower for the rest of the process once a
     # FlopCounterMode has been active (measured 2x for mdc-san)
     with FlopCounterMode(display=False) as flops:
-        td3.update(trainer.replay.sample(cfg.batch_size))
+        algorithm.update(trainer.replay.sample(cfg.batch_size))
     update_flops = flops.get_total_flops()
 
     t0 = time.perf_counter()
@@ -133,7 +134,7 @@ def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], obje
     e = len(cfg.seeds)
     per_seed = steps / train_s
     return {
-        "env": cfg.env, "actor": cfg.actor, "coding": trainer.actor.options.get("coding"),
+        "env": cfg.env, "actor": cfg.actor, "algo": cfg.algo, "coding": trainer.actor.options.get("coding"),
         "neuron": trainer.actor.options.get("neuron"), "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
         "steps": steps, "device": cfg.device,
         "fused": cfg.use_fused(),
@@ -219,7 +220,7 @@ def format_result(r: dict[str, Any]) -> str:
     total = sum(split.values())
     parts = ", ".join(f"{k} {v:.2f} s ({100 * v / total:.0f}%)" for k, v in split.items())
     procs = f" in each of {r['processes']} processes" if r["processes"] > 1 else ""
-    return (f"{r['env']} {r['actor']} x{r['seeds']} seeds ({r['device']}, {r['precision']}, "
+    return (f"{r['env']} {r['actor']} {r['algo']} x{r['seeds']} seeds ({r['device']}, {r['precision']}, "
             f"fused={r['fused']}, {r['threads']} threads{procs})\n"
             f"  per seed   {r['steps_per_s_per_seed']:.1f} steps/s\n"
             f"  aggregate  {r['seed_steps_per_s']:.1f} seed-steps/s\n"
@@ -239,7 +240,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "peak memory and achieved GFLOP/s of the update.")
     add_flags(p, list(BENCHED), defaults=BENCH_DEFAULTS,
               helps={"seeds": "seeds trained together",
-                     "fused": f"compile the TD3 update and the spiking neurons' timesteps, as training runs of at "
+                     "fused": f"compile the update and the spiking neurons' timesteps, as training runs of at "
                      f"least {LONG_RUN_STEPS} steps do",
                      "precision": f"fp32 or bf16-mixed (default: what a training run of {LONG_RUN_STEPS} steps "
                      "takes on this machine)",

@@ -1,10 +1,11 @@
 """Checkpoints: everything a stopped run needs to continue exactly as if it had not stopped.
 
 A checkpoint (``checkpoint.pt``, written atomically: the previous one stays valid until the new one
-is complete) holds parameters, targets, optimiser states, observation statistics, every random
-generator, the counters, the tasks' own state and the partial sums of the progress log. The replay
-contents are saved incrementally beside it (``replay/``, :class:`~mdcsan.runs.ReplayChunks`), so a
-checkpoint costs what is new since the last one, not the whole buffer.
+is complete) holds parameters, targets, optimiser states (the algorithm's state, under its name:
+``"td3"``, ``"ddpg"``, ``"sac"``), observation statistics, every random generator, the counters,
+the tasks' own state and the partial sums of the progress log. The replay contents are saved
+incrementally beside it (``replay/``, :class:`~mdcsan.runs.ReplayChunks`), so a checkpoint costs
+what is new since the last one, not the whole buffer.
 """
 
 from __future__ import annotations

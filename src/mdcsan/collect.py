@@ -1,8 +1,9 @@
 """Collecting experience: E tasks stepped together, one per seed.
 
-:class:`Collector` acts (uniform random for the first ``start_steps``, then the policy plus
-Gaussian exploration noise, Fujimoto et al. 2018), steps every seed's task, stores the transitions
-in the replay store, feeds the observation statistics and starts new episodes where they ended.
+:class:`Collector` acts (uniform random for the first ``start_steps``, then the algorithm's
+exploration: TD3's and DDPG's the actor's action plus Gaussian noise, Fujimoto et al. 2018; SAC's a
+sample of its policy), steps every seed's task, stores the transitions in the replay store, feeds
+the observation statistics and starts new episodes where they ended.
 Its state (the tasks' own state, the current observations, the episodes' partial returns) goes into
 the run's checkpoint.
 """
@@ -24,39 +25,45 @@ from .torch_ops import compile_static
 
 #: An action component beyond this magnitude counts as saturated (``act_saturated`` in progress.csv).
 SATURATED = 0.99
-#: An actor's forward pass with its statistics: observations ``[E, B, obs_dim]`` -> actions in
-#: [-1, 1] ``[E, B, act_dim]`` and per-layer firing rates ``{layer: [E, B]}``.
-Policy = Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+#: An algorithm's behaviour (:meth:`~mdcsan.algorithms.Algorithm.behaviour`): normalised
+#: observations ``[E, B, obs_dim]`` -> actions in [-1, 1] ``[E, B, act_dim]``, the actor's
+#: per-layer firing rates ``{layer: [E, B]}`` and what its exploration needs, tensors ``[E, B, ...]``.
+Behaviour = Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor], tuple[torch.Tensor, ...]]]
+#: An algorithm's exploration (:meth:`~mdcsan.algorithms.Algorithm.explore`): the behaviour's
+#: action ``[E, act_dim]`` and the rest of its output -> the action taken, ``[E, act_dim]``.
+Explore = Callable[[torch.Tensor, tuple[torch.Tensor, ...]], torch.Tensor]
 
 
 class ActingStep:
     """The policy's part of a training step as one function of tensors: raw observations
-    ``[E, obs_dim]`` (float32) -> actions in [-1, 1] ``[E, act_dim]`` before the exploration noise,
-    and per-seed diagnostics ``[E]``: ``obs_clipped``, ``act_saturated`` and (spiking actors)
-    ``fr_output`` (see :meth:`Collector.act`).
+    ``[E, obs_dim]`` (float32) -> the behaviour's actions in [-1, 1] ``[E, act_dim]`` before
+    exploration, per-seed diagnostics ``[E]``: ``obs_clipped``, ``act_saturated`` and (spiking actors)
+    ``fr_output`` (see :meth:`Collector.act`), and what the exploration needs besides (``[E, ...]``
+    each).
 
-    ``policy`` is the actor's forward pass (:data:`Policy`), ``norm`` the run's observation
-    statistics, read as inputs at every call. Fast path (``compiled``): the whole step compiled
-    by :func:`~mdcsan.torch_ops.compile_static`, the normalisation and the diagnostics fused with
-    the actor's forward pass, which saves their dispatch (about 0.25 of 0.5 ms a step at one seed);
+    ``behaviour`` is the algorithm's policy (:data:`Behaviour`: for TD3 and DDPG the actor's
+    forward pass), ``norm`` the run's observation statistics, read as
+    inputs at every call. Fast path (``compiled``): the whole step compiled by
+    :func:`~mdcsan.torch_ops.compile_static`, the normalisation and the diagnostics fused with the
+    actor's forward pass, which saves their dispatch (about 0.25 of 0.5 ms a step at one seed);
     equal to the plain step to float rounding (tested). Plain: the same function run eagerly."""
 
-    def __init__(self, policy: Policy, norm: RunningNorm, compiled: bool, device_type: str) -> None:
-        self.policy, self.norm = policy, norm
+    def __init__(self, behaviour: Behaviour, norm: RunningNorm, compiled: bool, device_type: str) -> None:
+        self.behaviour, self.norm = behaviour, norm
         self._step = compile_static(self.pure, device_type) if compiled else self.pure
 
     def pure(self, raw: torch.Tensor, count: torch.Tensor, mean: torch.Tensor,
-             m2: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+             m2: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor], tuple[torch.Tensor, ...]]:
         """The step on ``raw [E, obs_dim]`` with the statistics given (:meth:`RunningNorm.stats`)."""
         seen, clipped = self.norm.normalize_counting_clipped(raw, self.norm.scale((count, mean, m2)))
-        a, stats = self.policy(seen.unsqueeze(1))
+        a, stats, aux = self.behaviour(seen.unsqueeze(1))
         a = a[:, 0]
         diag = {"obs_clipped": clipped, "act_saturated": (a.abs() > SATURATED).to(torch.float32).mean(dim=1)}
         if "output" in stats:
             diag["fr_output"] = stats["output"][:, 0]
-        return a, diag
+        return a, diag, tuple(x[:, 0] for x in aux)
 
-    def __call__(self, raw: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def __call__(self, raw: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor], tuple[torch.Tensor, ...]]:
         with torch.no_grad():
             return self._step(raw, *self.norm.stats())
 
@@ -124,21 +131,21 @@ class Collector:
                 f"{where} at step {step} for seed {seeds[k]}; the run stopped before using it. "
                 f"{self.failure_hint('fix the task')}")
 
-    def act(self, acting: ActingStep, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def act(self, acting: ActingStep, explore: Explore, step: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Actions in [-1, 1] ``[E, act_dim]`` for the current observations at step ``step`` (steps
         done so far), and per-seed diagnostics ``[E]``: ``obs_clipped``, the fraction of
         observation components at least 3 running standard deviations out (clipped under
-        ``--obs-norm clip``); once the policy acts (``acting``), ``act_saturated``, the fraction of
-        its action components (before the exploration noise) with ``|a| > 0.99``, and the actor's
-        output firing rate ``fr_output`` (spiking actors)."""
+        ``--obs-norm clip``); once the policy acts (``acting``, then ``explore``: the algorithm's),
+        ``act_saturated``, the fraction of its action components (before exploration: TD3's action,
+        SAC's mean action) with ``|a| > 0.99``, and the actor's output firing rate ``fr_output``
+        (spiking actors)."""
         e, cfg = len(self.envs), self.cfg
         raw = torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)
         if step < cfg.start_steps:
             diag = {"obs_clipped": self.norm.clipped_fraction(raw)}
             return torch.rand(e, self.spec.act_dim, device=self.device) * 2 - 1, diag
-        a, diag = acting(raw)
-        a = a + cfg.expl_noise * torch.randn(e, self.spec.act_dim, device=self.device)
-        return a.clamp(-1.0, 1.0), diag
+        a, diag, aux = acting(raw)
+        return explore(a, aux), diag
 
     def step(self, a: torch.Tensor, step: int) -> None:
         """Step every task with actions ``a [E, act_dim]`` (environment step ``step``, 1-based),

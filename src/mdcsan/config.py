@@ -26,12 +26,12 @@ from typing import Any, Literal
 import torch
 
 from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, RECORDED_BEFORE, SpikingActor, default_options
+from .algorithms import ALGORITHMS, LOG_STDS, PRECISIONS
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import MIN_BF16_SPEEDUP, Bf16Speed, bf16_speed, cpu_cores
 from .neurons import NEURON_KINDS
 from .replay import OBS_NORMS
-from .td3 import PRECISIONS
 
 #: Settings a resumed run may change; every other one must match the stored run.
 RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkpoint_every", "fused")
@@ -58,6 +58,9 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
 }
 #: What a preset sets for spiking actors only.
 SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
+#: Settings that some algorithms take and others not (:attr:`~mdcsan.algorithms.Algorithm.settings`);
+#: an algorithm that does not take one refuses a value other than its default.
+ALGORITHM_SETTINGS = tuple(dict.fromkeys(k for a in ALGORITHMS.values() for k in a.settings))
 #: Settings that only spiking actors take.
 SPIKING_SETTINGS = ("coding", "neuron", "timesteps", "dn_theta", "det_threshold", "connections", "readout")
 
@@ -124,12 +127,21 @@ class TrainConfig:
         "rates), sigmoid (in (0, 1) like a rate) (default: relu)", choices=list(POP_OUTPUTS)))
     batch_size: int = field(default=100, metadata=flag("minibatch per seed", metavar="N"))
     buffer_size: int = field(default=1_000_000, metadata=flag("replay capacity per seed", metavar="N"))
+    algo: str = field(default="td3", metadata=flag(
+        "off-policy algorithm: td3 (the paper's), ddpg (one critic, no target smoothing, the actor updated at every "
+        "step, as Stable-Baselines3's), sac (squashed Gaussian policy, twin critics, learned entropy coefficient)",
+        choices=list(ALGORITHMS)))
+    log_std: str = field(default="spiking", metadata=flag(
+        "sac: where the policy's log standard deviation comes from: spiking (a second group decoder on the actor's "
+        "own output populations; pop-dan's on its output units, dan's a second linear layer on its last hidden layer, "
+        "as Stable-Baselines3's SAC actor), popsan (a separate ReLU network from the observation, as PopSAN's SAC "
+        "actor)", choices=list(LOG_STDS)))
     gamma: float = field(default=0.99, metadata=flag("discount"))
     tau: float = field(default=0.005, metadata=flag("Polyak factor"))
-    expl_noise: float = field(default=0.1, metadata=flag("exploration noise std"))
-    policy_noise: float = field(default=0.2, metadata=flag("target policy noise std"))
-    noise_clip: float = field(default=0.5, metadata=flag("target noise clip"))
-    policy_delay: int = field(default=2, metadata=flag("critic updates per actor update", metavar="N"))
+    expl_noise: float = field(default=0.1, metadata=flag("exploration noise std (td3, ddpg)"))
+    policy_noise: float = field(default=0.2, metadata=flag("target policy noise std (td3)"))
+    noise_clip: float = field(default=0.5, metadata=flag("target noise clip (td3)"))
+    policy_delay: int = field(default=2, metadata=flag("critic updates per actor update (td3)", metavar="N"))
     actor_lr: float | None = field(default=None, metadata=flag(
         "actor learning rate (default: 1e-3 for dan/pop-dan, 1e-4 spiking)", metavar="LR"))
     critic_lr: float = field(default=1e-3, metadata=flag("critic learning rate", metavar="LR"))
@@ -151,7 +163,7 @@ class TrainConfig:
         f"runs of at least {LONG_RUN_STEPS} steps on the CPU, one per core and at most one per seed; else 1)",
         metavar="N"))
     fused: bool | None = field(default=None, metadata=flag(
-        f"compile the TD3 update and the spiking neurons' timesteps (same results up to float rounding, faster, "
+        f"compile the update and the spiking neurons' timesteps (same results up to float rounding, faster, "
         f"minutes of compilation on first use; default: on for runs of at least {LONG_RUN_STEPS} steps)",
         action=argparse.BooleanOptionalAction))
 
@@ -175,15 +187,15 @@ class TrainConfig:
         return (self.first_update_step() // self.update_every + 1) * self.update_every
 
     def use_fused(self) -> bool:
-        """Whether the TD3 update and the spiking neurons' timesteps run compiled (``fused``; None:
+        """Whether the update and the spiking neurons' timesteps run compiled (``fused``; None:
         auto)."""
         return self.total_steps >= LONG_RUN_STEPS if self.fused is None else self.fused
 
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the setting as the caller gives it (:func:`spell`) and
         what to do, for settings that cannot run, or whose run would learn or report nothing."""
-        for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "pop_output",
-                     "precision"):
+        for name in ("actor", "algo", "log_std", "obs_norm", "protocol", "coding", "neuron", "connections", "readout",
+                     "pop_output", "precision"):
             choices = FIELDS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
                 raise UserError(f"unknown {spell(name)} {getattr(self, name)!r}; "
@@ -220,6 +232,12 @@ class TrainConfig:
                             f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
         if self.pop_output is not None and self.actor != "pop-dan":
             raise UserError(f"{spell('pop_output')} applies to pop-dan, not to {self.actor}")
+        foreign = [k for k in ALGORITHM_SETTINGS if k not in ALGORITHMS[self.algo].settings
+                   and getattr(self, k) != FIELDS[k].default]
+        if foreign:
+            takes = {k: [a for a, algorithm in ALGORITHMS.items() if k in algorithm.settings] for k in foreign}
+            raise UserError("; ".join(f"{spell(k)} applies to {spell('algo')} {' or '.join(takes[k])}" for k in foreign)
+                            + f", not to {self.algo}: leave {'it' if len(foreign) == 1 else 'them'} out")
 
     def too_short(self) -> list[str]:
         """What makes ``total_steps`` too short for the other settings, each in a sentence that

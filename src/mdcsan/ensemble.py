@@ -42,7 +42,7 @@ class _ReLU(torch.autograd.Function):
     needs ``y`` (the critic in the actor's loss, whose weights are not trained there), TorchInductor
     saves that mask as a bool tensor, and its CPU code stores and loads bool tensors at about 10 ns
     an element (torch 2.13), several times the layer's matrix product. A float saved tensor keeps
-    both passes vectorised (``benchmarks/relu_mask.py``)."""
+    both passes vectorised (measured: ``benchmarks/results/history/2026-12-13.md``)."""
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
@@ -114,8 +114,10 @@ class EnsembleMLP(nn.Module):
         )
 
     def forward(self, x: Tensor, members: slice = slice(None)) -> Tensor:
-        for i, layer in enumerate(self.layers):
-            x = layer(x, members)
-            if i < len(self.layers) - 1:
-                x = relu(x)
+        return self.layers[-1](self.hidden(x, members), members)
+
+    def hidden(self, x: Tensor, members: slice = slice(None)) -> Tensor:
+        """The last hidden layer's activations ``[E, B, sizes[-2]]``, what the linear last layer reads."""
+        for i in range(len(self.layers) - 1):
+            x = relu(self.layers[i](x, members))
         return x

@@ -307,7 +307,7 @@ class _DNChain(torch.autograd.Function):
 
     Forward returns ``(spikes, V of every step, U of every step or None)``, the last two only for
     the backward pass (non-differentiable): saving them in ``setup_context`` rather than in
-    ``forward`` is what lets ``torch.func`` transform the chain (:meth:`TD3.compile`)."""
+    ``forward`` is what lets ``torch.func`` transform the chain (an algorithm's ``compile()``)."""
 
     @staticmethod
     def forward(syn, theta_t, recurrent, neuron, timesteps, constant):

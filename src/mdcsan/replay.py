@@ -29,8 +29,9 @@ CLIP_STD = 3.0
 
 
 class Batch(NamedTuple):
-    """``B`` transitions per seed, what :meth:`ReplayStore.sample` returns and
-    :meth:`~mdcsan.td3.TD3.update` takes: E seeds, B transitions, raw (unnormalised) observations."""
+    """``B`` transitions per seed, what :meth:`ReplayStore.sample` returns and an algorithm's update
+    (:meth:`~mdcsan.algorithms.Algorithm.update`) takes: E seeds, B transitions, raw (unnormalised)
+    observations."""
 
     #: Observations the transitions start from, ``[E, B, obs_dim]``.
     obs: Tensor

@@ -44,11 +44,14 @@ def theta_rows(step: int, seeds: Sequence[int], thetas: Mapping[str, np.ndarray]
 class RunLogs:
     """The logs of the run in ``run_dir`` for ``seeds``; :meth:`open` creates the files."""
 
-    def __init__(self, run_dir: Path, seeds: list[int], tensorboard: bool) -> None:
+    def __init__(self, run_dir: Path, seeds: list[int], tensorboard: bool, metrics: Sequence[str] = ()) -> None:
         self.run_dir, self.seeds, self.tensorboard = Path(run_dir), list(seeds), tensorboard
+        #: the per-seed metrics of a progress row: :data:`LOGGED_METRICS`, then ``metrics``, the
+        #: algorithm's own (:attr:`~mdcsan.algorithms.Algorithm.metrics`)
+        self.metrics = (*LOGGED_METRICS, *metrics)
         self.evaluations = CsvLog(self.run_dir / "evaluations.csv", EVAL_FIELDS)
         self.rates = CsvLog(self.run_dir / "firing_rates.csv", RATE_FIELDS)
-        self.progress = CsvLog(self.run_dir / "progress.csv", PROGRESS_FIELDS)
+        self.progress = CsvLog(self.run_dir / "progress.csv", (*PROGRESS_FIELDS, *metrics))
         # created at its first write: only runs of learnable dynamic neurons have one
         self.thetas = CsvLog(self.run_dir / "thetas.csv", THETA_FIELDS)
         self.writer: Any = None
@@ -87,11 +90,11 @@ class RunLogs:
         rows = []
         for k, s in enumerate(self.seeds):
             row: dict[str, Any] = {"seed": s, "step": step, "steps_per_s": round(sps, 2)}
-            for name in LOGGED_METRICS:
+            for name in self.metrics:
                 row[name] = float(vals[name][k]) if name in vals and self.counts[name] else ""
             rows.append(row)
             if self.writer is not None:
-                for name in LOGGED_METRICS:
+                for name in self.metrics:
                     if row[name] != "":
                         self.writer.add_scalar(f"seed{s}/{name}", row[name], step)
         self.progress.write(rows)

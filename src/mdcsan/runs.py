@@ -191,8 +191,11 @@ class CsvLog:
         text = self.path.read_text()
         if not text.endswith("\n"):
             text = text[:text.rfind("\n") + 1]
-        rows = [r for r in csv.DictReader(io.StringIO(text, newline="")) if int(r["step"]) <= step]
-        atomic_write(self.path, lambda f: f.write(_csv_text(self.fields, rows).encode()))
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        rows = [r for r in reader if int(r["step"]) <= step]
+        # the file's own header: progress.csv has the columns of its run's algorithm
+        fields = reader.fieldnames or self.fields
+        atomic_write(self.path, lambda f: f.write(_csv_text(fields, rows).encode()))
 
 
 def _csv_text(fields: Sequence[str], rows: list[dict]) -> str:
@@ -206,6 +209,12 @@ def _csv_text(fields: Sequence[str], rows: list[dict]) -> str:
 def read_csv(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+def csv_header(path: Path) -> list[str]:
+    """The column names of a CSV file (empty for an empty file)."""
+    with open(path, newline="") as f:
+        return next(csv.reader(f), [])
 
 
 CHUNK_FORMAT = "mdcsan-replay-chunk-1"
@@ -296,9 +305,8 @@ class ReplayChunks:
                 path.unlink()
 
 
-#: The CSVs of a run folder (file name, header) that a run of several workers merges.
-RUN_CSVS = (("evaluations.csv", EVAL_FIELDS), ("progress.csv", PROGRESS_FIELDS), ("firing_rates.csv", RATE_FIELDS),
-            ("thetas.csv", THETA_FIELDS))
+#: The CSVs of a run folder that a run of several workers merges, each with its blocks' header.
+RUN_CSVS = ("evaluations.csv", "progress.csv", "firing_rates.csv", "thetas.csv")
 
 
 def worker_dirs(run_dir: Path, workers: int) -> list[Path]:
@@ -312,10 +320,11 @@ def merge_worker_folders(run_dir: Path, blocks: Sequence[Path]) -> None:
     block's policies that changed since the last merge. Every file is replaced atomically, so a
     reader never sees half a merge."""
     run_dir = Path(run_dir)
-    for name, fields in RUN_CSVS:
-        parts = [read_csv(b / name) for b in blocks if (b / name).is_file()]
-        if not parts:
+    for name in RUN_CSVS:
+        files = [b / name for b in blocks if (b / name).is_file()]
+        if not files:
             continue
+        parts, fields = [read_csv(f) for f in files], csv_header(files[0])
         rows = sorted((r for part in parts for r in part), key=lambda r: int(float(r["step"])))
         atomic_write(run_dir / name, lambda f, rows=rows, fields=fields: f.write(_csv_text(fields, rows).encode()))
     for block in blocks:

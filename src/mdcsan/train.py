@@ -1,9 +1,10 @@
 """Training: the loop of a multi-seed run, composed of its parts, and ``mdcsan train``.
 
-Per environment step (Fujimoto et al. 2018): act (uniform random for the first ``start_steps``,
-then the policy plus Gaussian noise), step every seed's task, store the transitions, update the
-observation statistics (:mod:`mdcsan.collect`); the gradient updates the schedule gives
-(:meth:`~mdcsan.config.TrainConfig.updates_at`: one per step by default); every ``log_every`` steps a
+One off-policy loop for every algorithm (:mod:`mdcsan.algorithms`: TD3, DDPG, SAC). Per environment
+step: act (uniform random for the first ``start_steps``, then the algorithm's exploration), step
+every seed's task, store the transitions, update the observation statistics (:mod:`mdcsan.collect`);
+the algorithm's gradient updates the schedule gives (:meth:`~mdcsan.config.TrainConfig.updates_at`:
+one per step by default); every ``log_every`` steps a
 progress row, every ``eval_every`` steps an evaluation without noise and the policies written
 (:mod:`mdcsan.runlog`); every ``checkpoint_every`` steps (default: at each evaluation) a
 checkpoint (:mod:`mdcsan.checkpoint`), from which ``--resume`` continues exactly.
@@ -29,6 +30,7 @@ import torch
 from tqdm import tqdm
 
 from .actors import make_actor, select_member
+from .algorithms import ALGORITHMS
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
 from .collect import ActingStep, Collector, NonFiniteError
 from .config import (
@@ -43,13 +45,11 @@ from .config import (
     resolve_config,
     spell,
 )
-from .critics import TwinCritic
 from .envs import check_task
 from .errors import UserError
 from .evaluate import Evaluator, actor_act, evaluate_with_rates
 from .runlog import RunLogs
 from .runs import command_record, policy_path, save_policy, versions, write_json
-from .td3 import TD3, TD3Config
 from .torch_ops import compile_static
 from .workers import run_workers
 
@@ -98,7 +98,7 @@ class Trainer:
         torch.set_flush_denormal(True)
         e = len(cfg.seeds)
         self.checkpoints = Checkpointer(self.run_dir, e)
-        self.logs = RunLogs(self.run_dir, cfg.seeds, cfg.tensorboard)
+        self.logs = RunLogs(self.run_dir, cfg.seeds, cfg.tensorboard, ALGORITHMS[cfg.algo].metrics)
         self.collect = Collector(cfg, self.device, self.checkpoints.after_failure)
         self.norm, self.replay, spec = self.collect.norm, self.collect.replay, self.collect.spec
         self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed)
@@ -108,17 +108,15 @@ class Trainer:
         except ValueError as err:
             self.close()
             raise UserError(str(err)) from None
-        critic = TwinCritic(spec.obs_dim, spec.act_dim, cfg.seeds).to(self.device)
-        assert cfg.precision is not None  # chosen by machine_settings
-        td3_cfg = TD3Config(cfg.gamma, cfg.tau, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay,
-                            cfg.actor_lr or self.actor.default_lr, cfg.critic_lr, cfg.precision)
-        self.td3 = TD3(self.actor, critic, self.norm, td3_cfg)
-        # evaluation calls the actor's whole forward pass and acting its ActingStep, both compiled like the update
+        self.actor_lr = cfg.actor_lr or self.actor.default_lr
+        self.algorithm = ALGORITHMS[cfg.algo].from_config(cfg, self.actor, self.norm, self.actor_lr)
+        # evaluation calls the actor's whole forward pass (its deterministic action, whatever the
+        # algorithm) and acting the algorithm's ActingStep, both compiled like the update
         self.policy = self.actor.forward_with_stats
         if cfg.use_fused():
-            self.td3.compile()
+            self.algorithm.compile()
             self.policy = compile_static(self.actor.forward_with_stats, self.device.type)
-        self.acting = ActingStep(self.actor.forward_with_stats, self.norm, cfg.use_fused(), self.device.type)
+        self.acting = ActingStep(self.algorithm.behaviour, self.norm, cfg.use_fused(), self.device.type)
         self.step = 0
         self.elapsed = 0.0
         self.last_eval: float | None = None
@@ -141,7 +139,7 @@ class Trainer:
         written again)."""
         spec = self.collect.spec
         return {**dataclasses.asdict(self.cfg), "actor_options": self.actor.options,
-                "actor_lr_used": self.td3.cfg.actor_lr, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
+                "actor_lr_used": self.actor_lr, "obs_dim": spec.obs_dim, "act_dim": spec.act_dim,
                 "act_low": spec.act_low.tolist(), "act_high": spec.act_high.tolist(),
                 "max_episode_steps": spec.max_episode_steps, "versions": versions(),
                 **command_record(self.run_dir, resumed)}
@@ -159,14 +157,15 @@ class Trainer:
         """Write a checkpoint of the run as it stands (:class:`~mdcsan.checkpoint.Checkpointer`)."""
         self.checkpoints.save(self.replay, {
             "config": dataclasses.asdict(self.cfg), "step": self.step, "elapsed": self.elapsed,
-            "last_eval": self.last_eval, "td3": self.td3.state_dict(), "norm": self.norm.state_dict(),
-            "rng": rng_state(self.device), **self.collect.state_dict(), **self.logs.state_dict()})
+            "last_eval": self.last_eval, self.algorithm.name: self.algorithm.state_dict(),
+            "norm": self.norm.state_dict(), "rng": rng_state(self.device), **self.collect.state_dict(),
+            **self.logs.state_dict()})
 
     def resume(self, state: dict[str, Any]) -> None:
         """Continue from a checkpoint read by :func:`~mdcsan.checkpoint.read_checkpoint`: rebuild
         the replay store, restore everything else, drop the log rows written after it."""
         self.checkpoints.restore_replay(state, self.replay)
-        self.td3.load_state_dict(state["td3"])
+        self.algorithm.load_state_dict(state[self.algorithm.name])
         self.norm.load_state_dict(state["norm"])
         set_rng_state(state["rng"], self.device)
         self.step, self.elapsed, self.last_eval = int(state["step"]), float(state["elapsed"]), state["last_eval"]
@@ -248,12 +247,12 @@ class Trainer:
                   dynamic_ncols=True, mininterval=1.0, file=sys.stderr) as bar:
             while self.step < cfg.total_steps:
                 tick = time.perf_counter()
-                a, diag = self.collect.act(self.acting, self.step)
+                a, diag = self.collect.act(self.acting, self.algorithm.explore, self.step)
                 self.collect.step(a, self.step + 1)
                 self.step += 1
                 self.logs.accumulate(diag)
                 for _ in range(cfg.updates_at(self.step)):
-                    self.logs.accumulate(self.td3.update(self.replay.sample(cfg.batch_size)))
+                    self.logs.accumulate(self.algorithm.update(self.replay.sample(cfg.batch_size)))
                 self.elapsed += time.perf_counter() - tick
                 bar.update(1)
                 if self.step % cfg.log_every == 0:
@@ -340,8 +339,9 @@ def prepare_run(cfg: TrainConfig, run_dir: Path, resume: bool = False, force: bo
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "train", help="train actors with TD3, several seeds at once",
-        description="Train an actor of the MDC-SAN paper with TD3 against twin deep critics on a Gymnasium task, "
+        "train", help="train actors with TD3 (or DDPG, SAC), several seeds at once",
+        description="Train an actor of the MDC-SAN paper with TD3 against twin deep critics on a Gymnasium task "
+        "(--algo ddpg or sac for those algorithms), "
         "the seeds stacked in one process or, for long runs on the CPU, in blocks in one process per core "
         "(--workers). Defaults are the paper's protocol (1M steps, evaluation every 10k steps over 10 "
         "noise-free episodes, 10k random start steps). Writes a run folder: config.json, evaluations.csv, "
@@ -351,7 +351,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "signal; --resume continues exactly where the last checkpoint stopped.")
     add_flags(p)
     p.add_argument("--run-dir", type=Path, default=argparse.SUPPRESS,
-                   help="run folder to create (default runs/ENV-ACTOR)")
+                   help="run folder to create (default runs/ENV-ACTOR, runs/ENV-ACTOR-ALGO for --algo ddpg or sac)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", default=argparse.SUPPRESS,
                    help="continue the run in RUN_DIR exactly from its checkpoint; only "
                    f"{', '.join(flag_name(k) for k in RESUMABLE_CHANGES)} may change")
@@ -369,9 +369,15 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
+def default_run_dir(cfg: TrainConfig) -> Path:
+    """Where a run goes unless told: ``runs/ENV-ACTOR``, ``runs/ENV-ACTOR-ALGO`` for an algorithm
+    other than TD3."""
+    return Path("runs") / "-".join([cfg.env, cfg.actor, *([cfg.algo] if cfg.algo != "td3" else [])])
+
+
 def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Path | None = None,
                  force: bool = False) -> tuple[int, Path]:
-    """Start a run in ``run_dir`` (default ``runs/ENV-ACTOR``) with the settings ``given``
+    """Start a run in ``run_dir`` (:func:`default_run_dir` if not given) with the settings ``given``
     (:class:`~mdcsan.config.TrainConfig` fields; the others take their defaults), or continue the
     one in ``resume`` from its checkpoint, with the machine's speed choices (worker processes,
     precision) for those left open. What ``mdcsan train`` and :func:`train_run` run. Returns the
@@ -387,7 +393,7 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
         raise UserError(f"{spell('resume', resume)} and {spell('run_dir', run_dir)} name different folders: give "
                         f"{spell('resume')} alone")
     cfg = resolve_config(given, None if resume is None else Path(resume))
-    folder = Path(resume or run_dir or Path("runs") / f"{cfg.env}-{cfg.actor}")
+    folder = Path(resume or run_dir or default_run_dir(cfg))
     layout, notes = machine_settings(cfg)
     if layout.workers and layout.workers > 1:
         # checked here, before any process starts: a worker would find a bad task only after the
@@ -421,13 +427,16 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
     messages naming the keywords (``eval_every=10000``) where the command names its flags.
     ``resume`` continues the run in that folder from its checkpoint (keywords may then change only
     what a resume may: ``total_steps``, ``device``, ...). The run folder is ``run_dir``, default
-    ``runs/ENV-ACTOR``; an existing run there is refused unless ``force``.
+    ``runs/ENV-ACTOR`` (``runs/ENV-ACTOR-ALGO`` for ``algo="ddpg"`` or ``"sac"``); an existing run
+    there is refused unless ``force``. ``algo`` picks the algorithm (:mod:`mdcsan.algorithms`).
 
     Example:
         ```python
         run = mdcsan.train_run(env="Hopper-v5", actor="mdc-san", seeds=[0, 1], total_steps=2000,
                                start_steps=1000, eval_every=1000, eval_episodes=2, run_dir="runs/hopper")
         policy = mdcsan.load_policy(run, seed=0)
+        sac = mdcsan.train_run(env="Hopper-v5", actor="mdc-san", algo="sac", total_steps=2000,
+                               start_steps=1000, eval_every=1000, eval_episodes=2, run_dir="runs/hopper-sac")
         ```
 
     Raises:

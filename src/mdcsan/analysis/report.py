@@ -1,9 +1,11 @@
 """``mdcsan report``: run folders to the paper's learning curves (Fig. 3, 4, 6) and Table 1.
 
 A configuration is the actor plus every actor option that differs from that actor's default (so
-``mdc-san`` with the ``pop-det`` coding is ``mdc-san (coding=pop-det)``). Runs of the same task
+``mdc-san`` with the ``pop-det`` coding is ``mdc-san (coding=pop-det)``), and the algorithm and
+training conventions where they are not the defaults (``dan (algo=sac)``). Runs of the same task
 and configuration in several folders are merged: their seeds are pooled (a seed may appear in only
-one of them). Other settings of the runs (TD3 hyper-parameters, total steps) are not compared.
+one of them). Other settings of the runs (the algorithm's hyper-parameters, total steps) are not
+compared.
 
 Statistics (see :mod:`mdcsan.analysis.stats`): the curve and the Table 1 number at each evaluation
 step average the seeds evaluated at that step; NaN returns are dropped; the table number is the
@@ -63,9 +65,10 @@ DEFAULT_SMOOTH = 5
 N_BOOT = 10_000
 #: Options named first in a configuration's label, in this order; the others follow sorted.
 LEADING_OPTIONS = ("coding", "neuron")
-#: Training conventions that make a configuration of their own (in its label) where a run's
-#: config.json has a value other than ``mdcsan train``'s default.
-CONVENTIONS = ("protocol", "obs_norm", "update_start", "update_every", "norm_every")
+#: The algorithm and the training conventions that make a configuration of their own (in its
+#: label, e.g. ``dan (algo=sac)``) where a run's config.json has a value other than ``mdcsan
+#: train``'s default.
+CONVENTIONS = ("algo", "log_std", "protocol", "obs_norm", "update_start", "update_every", "norm_every")
 #: Actor options a ``--protocol`` preset may set (not named in the label when they are the preset's).
 PROTOCOL_SETTINGS = ("det_threshold",)
 

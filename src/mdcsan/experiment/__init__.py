@@ -5,6 +5,7 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     description = "what the grid reproduces"   # optional
     tasks = ["Hopper-v5", "Ant-v5"]             # Gymnasium task ids
     actors = ["dan", "mdc-san"]                 # `mdcsan train --actor` names
+    algos = ["td3", "sac"]                      # optional, `--algo` names (default: td3)
     codings = ["pop", "poi"]                    # optional, spiking actors only (default: the actor's)
     neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's)
     pop_outputs = ["relu", "linear"]            # optional, pop-dan only (default: the actor's)
@@ -13,12 +14,16 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     seeds = [0, 1, 2]                           # (flag name with '_' for '-'), shared by all
     total_steps = 1_000_000
 
-The configurations are the product tasks x actors x codings x neurons, in that order; codings,
-neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) do not apply to,
-nor multiply, the non-spiking actors (``dan``, ``pop-dan``), and ``pop_outputs`` (``--pop-output``)
-multiplies ``pop-dan`` only. Each configuration is one ``mdcsan train`` process training all
+The configurations are the product tasks x actors x algos x codings x neurons, in that order;
+codings, neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) do not
+apply to, nor multiply, the non-spiking actors (``dan``, ``pop-dan``), ``pop_outputs``
+(``--pop-output``) multiplies ``pop-dan`` only, and a setting of some algorithms only
+(:data:`~mdcsan.config.ALGORITHM_SETTINGS`, e.g. TD3's ``policy_delay``, SAC's ``log_std``) is
+dropped for the others. Each configuration is one ``mdcsan train`` process training all
 seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR``,
-``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``) or ``TASK_pop-dan_OUTPUT``; a
+``TASK_ACTOR_CODING_NEURON`` (e.g. ``Hopper-v5_mdc-san_pop_dn``) or ``TASK_pop-dan_OUTPUT``, with
+``_ALGO`` after it for an algorithm other than TD3 (``Hopper-v5_dan_sac``,
+``Hopper-v5_mdc-san_pop_dn_sac``; ``_sac-popsan`` with ``log_std = "popsan"``); a
 spiking configuration whose ``[train]`` sets ``dn_theta`` (pre-learned neuron parameters in place
 of theta*) adds ``_theta-ID``, ID naming the file's four values, not its path
 (:func:`~mdcsan.experiment.grid.theta_id`; e.g. ``Hopper-v5_mdc-san_pop_dn_theta-1a2b3c4d``), so

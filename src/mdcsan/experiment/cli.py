@@ -22,14 +22,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         shipped.append(f"{name}: {load_grid(name).get('description', '')}")
     p = sub.add_parser(
         "experiment", help="run a grid of training configurations (the paper's experiments)",
-        description="Run every configuration of a grid (tasks x actors x codings x neurons), each as one "
+        description="Run every configuration of a grid (tasks x actors x algos x codings x neurons), each as one "
         "`mdcsan train` process training all seeds into RUNS_DIR/NAME, e.g. runs/Hopper-v5_mdc-san_pop_dn. Run "
         "again, it skips finished runs, resumes unfinished ones and starts missing ones; a failing configuration "
         "does not stop the others. Ends with a summary; the exit status is 1 when a configuration failed.",
         epilog="Shipped grids (the paper's protocol: seeds 0-9, 1M steps, evaluation every 10k steps over 10 "
         "episodes, 10k random start steps): " + "; ".join(shipped) + ". A grid file is TOML: tasks = [...], "
-        "actors = [...], optional codings = [...] and neurons = [...] (spiking actors only) and pop_outputs = [...] "
-        "(pop-dan only), and a [train] table "
+        "actors = [...], optional algos = [...] (td3, ddpg, sac; default td3), codings = [...] and neurons = [...] "
+        "(spiking actors only) and pop_outputs = [...] (pop-dan only), and a [train] table "
         "of other `mdcsan train` settings (seeds, total_steps, eval_every, ...).")
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",

@@ -22,15 +22,16 @@ from pathlib import Path
 from typing import Any
 
 from ..actors import ACTORS, POP_OUTPUTS, SpikingActor, default_options
+from ..algorithms import ALGORITHMS
 from ..coding import CODINGS
-from ..config import HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
+from ..config import ALGORITHM_SETTINGS, HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
 from ..errors import UserError
 from ..neurons import NEURON_KINDS
 
 #: Top-level keys of a grid file.
-GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "pop_outputs", "train")
+GRID_KEYS = ("name", "description", "tasks", "actors", "algos", "codings", "neurons", "pop_outputs", "train")
 #: Training settings that the grid's axes set; they cannot appear in ``[train]``.
-AXIS_SETTINGS = ("env", "actor", "coding", "neuron", "pop_output")
+AXIS_SETTINGS = ("env", "actor", "algo", "coding", "neuron", "pop_output")
 
 
 @dataclass(frozen=True)
@@ -71,13 +72,15 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     """The grid's configurations (see :mod:`mdcsan.experiment`), checked as ``mdcsan train``
     checks its flags; any mistake raises :class:`UserError` naming the grid and the key. The
     spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) are dropped for the other
-    actors; ``pop_outputs`` multiplies ``pop-dan`` only."""
+    actors, an algorithm's own (:data:`~mdcsan.config.ALGORITHM_SETTINGS`) for the algorithms that
+    do not take them; ``pop_outputs`` multiplies ``pop-dan`` only."""
     label = f"grid {grid.get('name', '')}".rstrip()
     unknown = sorted(set(grid) - set(GRID_KEYS))
     if unknown:
         raise UserError(f"{label}: unknown keys {unknown}; a grid has: {', '.join(GRID_KEYS)}")
     tasks = _names(grid, "tasks", label, required=True)
     actors = _names(grid, "actors", label, required=True, allowed=ACTORS)
+    algos = _names(grid, "algos", label, allowed=ALGORITHMS) or [TrainConfig.algo]
     codings = _names(grid, "codings", label, allowed=CODINGS)
     neurons = _names(grid, "neurons", label, allowed=NEURON_KINDS)
     pop_outputs = _names(grid, "pop_outputs", label, allowed=POP_OUTPUTS)
@@ -94,19 +97,23 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
                 settings = {k: v for k, v in train.items() if k not in SPIKING_SETTINGS}
                 outputs: list[str | None] = [*pop_outputs] if actor == "pop-dan" and pop_outputs else [None]
                 axes = [(None, None, o) for o in outputs]
-            for coding, neuron, pop_output in axes:
-                cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
-                                                   "pop_output": pop_output, **copy.deepcopy(settings)}))
-                try:
-                    name = run_name(cfg)
-                except UserError as err:
-                    raise UserError(f"{label}: [train] dn_theta: {err}") from None
-                configurations.append(Configuration(name, cfg))
+            for algo in algos:
+                own = {k: v for k, v in settings.items()
+                       if k not in ALGORITHM_SETTINGS or k in ALGORITHMS[algo].settings}
+                for coding, neuron, pop_output in axes:
+                    cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "algo": algo, "coding": coding,
+                                                       "neuron": neuron, "pop_output": pop_output,
+                                                       **copy.deepcopy(own)}))
+                    try:
+                        name = run_name(cfg)
+                    except UserError as err:
+                        raise UserError(f"{label}: [train] dn_theta: {err}") from None
+                    configurations.append(Configuration(name, cfg))
     names = [c.name for c in configurations]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise UserError(f"{label}: several configurations would share the run folders {twice}; "
-                        "list each task, actor, coding and neuron once")
+                        "list each task, actor, algorithm, coding and neuron once")
     for c in configurations:
         _validate(c, label)
     return configurations
@@ -115,8 +122,10 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
 def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     """The run folder name of a configuration: ``TASK_ACTOR``, plus ``_CODING_NEURON`` for a
     spiking actor, ``_theta-ID`` where ``dn_theta`` replaces the dynamic neurons' theta* (ID:
-    :func:`theta_id` of the parameters it gives) and ``_OUTPUT`` (its output units) for
-    ``pop-dan``, each part reduced to letters, digits, '.' and '-'.
+    :func:`theta_id` of the parameters it gives), ``_OUTPUT`` (its output units) for ``pop-dan``
+    and ``_ALGO`` for an algorithm other than TD3 (``_sac-popsan`` for SAC with the ``popsan``
+    log-std head), each part reduced to letters, digits, '.' and '-'. TD3's names are those of
+    the runs made before there was a choice.
 
     Args:
         cfg: the configuration's settings.
@@ -132,6 +141,8 @@ def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
             parts.append(f"theta-{theta_id(cfg.actor_options()['theta'] if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
+    if cfg.algo != TrainConfig.algo:
+        parts.append(cfg.algo if cfg.log_std == TrainConfig.log_std else f"{cfg.algo}-{cfg.log_std}")
     return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
 
 
@@ -237,7 +248,7 @@ def _train_settings(table: Any, label: str) -> dict[str, Any]:
     settings = {}
     for key, value in table.items():
         if key in AXIS_SETTINGS:
-            raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings, neurons and "
+            raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, algos, codings, neurons and "
                             "pop_outputs, not in [train]")
         if key not in HINTS:
             raise UserError(f"{label}: [train] has an unknown setting '{key}'; the settings are the flags of "
