@@ -65,17 +65,17 @@ def update_ms(actor: str, seeds: int, rounds: int) -> dict[str, float]:
                           fused=True, precision=precision)
         tr = prepare_run(cfg, tempfile.mkdtemp())
         if min_macs is not None:
-            td3 = tr.td3
+            td3 = tr.algorithm
             for net in (td3.actor, td3.critic, td3.actor_target, td3.critic_target):
                 for m in net.modules():
                     if isinstance(m, EnsembleLinear):
                         m.bf16_min_macs = min_macs
         for _ in range(400):
-            a, _ = tr.collect.act(tr.acting, tr.step)
+            a, _ = tr.collect.act(tr.acting, tr.algorithm.explore, tr.step)
             tr.collect.step(a, tr.step + 1)
             tr.step += 1
         for _ in range(30):
-            tr.td3.update(tr.replay.sample(100))
+            tr.algorithm.update(tr.replay.sample(100))
         return tr
 
     trainers = {"fp32": trainer("fp32", None), "bf16 everywhere": trainer("bf16-mixed", 0),
@@ -86,7 +86,7 @@ def update_ms(actor: str, seeds: int, rounds: int) -> dict[str, float]:
             batches = [tr.replay.sample(100) for _ in range(40)]
             t = time.perf_counter()
             for b in batches:
-                tr.td3.update(b)
+                tr.algorithm.update(b)
             times[name].append((time.perf_counter() - t) / 40 * 1e3)
     return {k: statistics.median(v) for k, v in times.items()}
 

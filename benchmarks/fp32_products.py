@@ -234,10 +234,10 @@ def record_products(actor: str, env: str, seeds: list[int], warmup: int, warmup_
         trainer = build_trainer(actor, env, seeds, warmup, Path(tmp))
         try:
             for _ in range(warmup):  # uniform random steps fill the replay
-                a, _ = trainer.collect.act(trainer.acting, trainer.step)
+                a, _ = trainer.collect.act(trainer.acting, trainer.algorithm.explore, trainer.step)
                 trainer.collect.step(a, trainer.step + 1)
                 trainer.step += 1
-            cfg, td3 = trainer.cfg, trainer.td3
+            cfg, td3 = trainer.cfg, trainer.algorithm
             for _ in range(warmup_updates):
                 td3.update(trainer.replay.sample(cfg.batch_size))
             recorder = ProductRecorder()

@@ -1,4 +1,5 @@
-"""Learning benchmark: our actors beside Stable-Baselines3's TD3, same seeds, budget and evaluation.
+"""Learning benchmark: our actors beside Stable-Baselines3's TD3, SAC and DDPG, same seeds, budget,
+hyperparameters and evaluation.
 
     python benchmarks/learning.py run hopper-100k --runs ../learning-runs          # resumes when stopped
     python benchmarks/learning.py run hopper-100k --runs ../learning-runs --only dan-obs-none sb3-td3
@@ -7,12 +8,13 @@
 
 A suite (``SUITES``) is a task, a budget, an evaluation protocol, seeds and configurations. Each of
 ours is one ``mdcsan train`` run of all the suite's seeds (one process, one thread), resumed from
-its checkpoint when the suite is run again. Stable-Baselines3's TD3 (the paper's hyperparameters,
-its default raw observations) runs one seed per process and writes a run folder of ours,
-``sb3-td3_seedK`` (config.json and evaluations.csv, evaluated through the same
-:class:`mdcsan.evaluate.Evaluator`: noise-free episodes, episode k reset with seed k), which
-``mdcsan report`` pools into one configuration; an unfinished Stable-Baselines3 seed starts again.
-``--jobs`` processes run side by side (default 2: this machine's two cores).
+its checkpoint when the suite is run again. A configuration ``sb3-ALGO`` is Stable-Baselines3's
+TD3, SAC or DDPG with our hyperparameters (``SB3_HYPER``; its default raw observations): one seed
+per process, each writing a run folder of ours, ``sb3-ALGO_seedK`` (config.json and
+evaluations.csv, evaluated through the same :class:`mdcsan.evaluate.Evaluator`: noise-free
+episodes, SAC's mean action, episode k reset with seed k), which ``mdcsan report`` pools into one
+configuration; an unfinished Stable-Baselines3 seed starts again. ``--jobs`` processes run side
+by side (default 2: this machine's two cores).
 
 ``publish`` copies each finished run's config.json, evaluations.csv, progress.csv,
 firing_rates.csv, thetas.csv (learnable dynamic neurons) and the policies of its last evaluation,
@@ -56,7 +58,8 @@ class Suite:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     eval_episodes: int = 10
     start_steps: int = 10_000
-    #: configuration name -> extra ``mdcsan train`` flags; ``sb3-td3`` is Stable-Baselines3
+    #: configuration name -> extra ``mdcsan train`` flags; ``sb3-td3``, ``sb3-sac`` and ``sb3-ddpg``
+    #: are Stable-Baselines3's (:data:`SB3_HYPER`)
     configs: dict[str, list[str]] = field(default_factory=dict)
     #: the speed flags every run of ours takes; ``()``: what a long training run takes on the
     #: machine (one worker, since each job has one thread; bf16-mixed where the CPU's bf16
@@ -112,6 +115,38 @@ SUITES = {
     # the default standardised observations
     "ant-no-contact-300k": Suite("AntNoContactForces-v5", 300_000, 10_000, seeds=(0, 1), speed=(),
                                  configs={"dan": ["--actor", "dan"]}),
+    # the algorithms issue's learning parity, the protocol of hopper-100k: our SAC and DDPG with the
+    # MLP actor beside Stable-Baselines3's, with the same hyperparameters (SB3_HYPER), ours with our
+    # default observations and with raw ones as Stable-Baselines3's
+    "sac-hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
+        "dan-sac": ["--actor", "dan", "--algo", "sac"],
+        "sb3-sac": [],
+        "dan-sac-obs-none": ["--actor", "dan", "--algo", "sac", "--obs-norm", "none"],
+    }),
+    "ddpg-hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
+        "dan-ddpg": ["--actor", "dan", "--algo", "ddpg"],
+        "sb3-ddpg": [],
+        "dan-ddpg-obs-none": ["--actor", "dan", "--algo", "ddpg", "--obs-norm", "none"],
+    }),
+    # spiking actors under SAC beside MDC-SAN with TD3 at the same budget and protocol (hopper-100k's
+    # mdc-san-obs-running is that TD3 run, made before the algorithm seam), and the other log-std head
+    "spiking-sac-hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
+        "mdc-san-sac": ["--actor", "mdc-san", "--algo", "sac"],
+        "lif-san-sac": ["--actor", "lif-san", "--algo", "sac"],
+        "mdc-san": ["--actor", "mdc-san"],
+        "mdc-san-sac-popsan": ["--actor", "mdc-san", "--algo", "sac", "--log-std", "popsan"],
+    }),
+}
+
+#: Stable-Baselines3's hyperparameters in the ``sb3-ALGO`` runs: our defaults (the paper's TD3
+#: protocol; ``dan``'s learning rate, 1e-3, for actor, critics and SAC's entropy coefficient alike),
+#: and each algorithm's own as Stable-Baselines3 and ours take them.
+SB3_HYPER = {
+    "common": {"learning_rate": 1e-3, "buffer_size": 1_000_000, "batch_size": 100, "tau": 0.005, "gamma": 0.99,
+               "train_freq": 1, "gradient_steps": 1, "net_arch": [256, 256], "observations": "raw"},
+    "td3": {"policy_delay": 2, "target_policy_noise": 0.2, "target_noise_clip": 0.5, "action_noise_std": 0.1},
+    "ddpg": {"action_noise_std": 0.1},
+    "sac": {"ent_coef": "auto", "target_entropy": "auto"},
 }
 
 
@@ -150,7 +185,8 @@ class Job:
         """The command that runs or resumes it, as the folder is now."""
         suite = SUITES[self.suite]
         if self.seed is not None:
-            return [sys.executable, __file__, "sb3", "--env", suite.env, "--seed", str(self.seed), "--steps",
+            return [sys.executable, __file__, "sb3", "--algo", self.config.removeprefix("sb3-"), "--env", suite.env,
+                    "--seed", str(self.seed), "--steps",
                     str(suite.steps), "--eval-every", str(suite.eval_every), "--eval-episodes",
                     str(suite.eval_episodes), "--start-steps", str(suite.start_steps), "--run-dir", str(self.run_dir)]
         mdcsan = str(Path(sys.executable).with_name("mdcsan"))
@@ -171,7 +207,7 @@ def jobs(name: str, root: Path, only: list[str] | None) -> list[Job]:
     for config in suite.configs:
         if only and config not in only:
             continue
-        if config == "sb3-td3":
+        if config.startswith("sb3-"):
             sb3 += [Job(name, config, root / name / f"{config}_seed{s}", s) for s in suite.seeds]
         else:
             ours.append(Job(name, config, root / name / config))
@@ -247,15 +283,36 @@ def run_suites(names: list[str], root: Path, n_jobs: int, only: list[str] | None
     return 1 if failed else 0
 
 
-def sb3_run(env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: int, start_steps: int,
+def sb3_model(algo: str, env, seed: int, start_steps: int, buffer_size: int | None = None):
+    """Stable-Baselines3's ``algo`` (td3, sac, ddpg) on ``env`` with :data:`SB3_HYPER`, uniform
+    random actions and no update for the first ``start_steps`` steps (``learning_starts``)."""
+    import numpy as np
+    from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    common, own = SB3_HYPER["common"], SB3_HYPER[algo]
+    act_dim = env.action_space.shape[0]
+    kwargs = {"learning_rate": common["learning_rate"], "buffer_size": buffer_size or common["buffer_size"],
+              "learning_starts": start_steps, "batch_size": common["batch_size"], "tau": common["tau"],
+              "gamma": common["gamma"], "train_freq": common["train_freq"], "gradient_steps": common["gradient_steps"],
+              "policy_kwargs": {"net_arch": common["net_arch"]}, "seed": seed, "device": "cpu"}
+    if "action_noise_std" in own:
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(act_dim), own["action_noise_std"] * np.ones(act_dim))
+    if algo == "td3":
+        kwargs.update(policy_delay=own["policy_delay"], target_policy_noise=own["target_policy_noise"],
+                      target_noise_clip=own["target_noise_clip"])
+    if algo == "sac":
+        kwargs.update(ent_coef=own["ent_coef"], target_entropy=own["target_entropy"])
+    return {"td3": TD3, "sac": SAC, "ddpg": DDPG}[algo]("MlpPolicy", env, **kwargs)
+
+
+def sb3_run(algo: str, env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: int, start_steps: int,
             run_dir: Path) -> None:
-    """One Stable-Baselines3 TD3 seed with the paper's hyperparameters, as a run folder of ours."""
+    """One Stable-Baselines3 seed of ``algo`` with :data:`SB3_HYPER`, as a run folder of ours."""
     import numpy as np
     import stable_baselines3
     import torch
-    from stable_baselines3 import TD3
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.noise import NormalActionNoise
 
     from mdcsan.envs import make_env
     from mdcsan.evaluate import Evaluator, summarize
@@ -265,12 +322,9 @@ def sb3_run(env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: 
     if run_dir.exists():
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
-    hyper = {"learning_rate": 1e-3, "buffer_size": 1_000_000, "learning_starts": start_steps, "batch_size": 100,
-             "tau": 0.005, "gamma": 0.99, "train_freq": 1, "gradient_steps": 1, "policy_delay": 2,
-             "target_policy_noise": 0.2, "target_noise_clip": 0.5, "action_noise_std": 0.1,
-             "net_arch": [256, 256], "observations": "raw"}
+    hyper = {**SB3_HYPER["common"], "learning_starts": start_steps, **SB3_HYPER[algo]}
     write_json(run_dir / "config.json", {
-        "env": env_id, "actor": "sb3-td3", "seeds": [seed], "total_steps": steps, "eval_every": eval_every,
+        "env": env_id, "actor": f"sb3-{algo}", "seeds": [seed], "total_steps": steps, "eval_every": eval_every,
         "eval_episodes": eval_episodes, "start_steps": start_steps, "implementation": "stable-baselines3",
         "sb3": hyper, "versions": {**versions(), "stable_baselines3": stable_baselines3.__version__},
         "command": sys.argv})
@@ -290,12 +344,7 @@ def sb3_run(env_id: str, seed: int, steps: int, eval_every: int, eval_episodes: 
                             "wall_s": round(time.perf_counter() - t0, 3)}])
             return True
 
-    act_dim = env.action_space.shape[0]
-    model = TD3("MlpPolicy", env, learning_rate=hyper["learning_rate"], buffer_size=hyper["buffer_size"],
-                learning_starts=start_steps, batch_size=hyper["batch_size"], tau=hyper["tau"], gamma=hyper["gamma"],
-                train_freq=1, gradient_steps=1, policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
-                action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)),
-                policy_kwargs={"net_arch": hyper["net_arch"]}, seed=seed, device="cpu")
+    model = sb3_model(algo, env, seed, start_steps)
     model.learn(steps, callback=Evaluate())
     evaluator.close()
 
@@ -350,7 +399,8 @@ def main() -> int:
     pr = sub.add_parser("publish-runs", help="the same for any finished run folders (e.g. an experiment grid's)")
     pr.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
     pr.add_argument("--out", type=Path, required=True)
-    s = sub.add_parser("sb3", help="one Stable-Baselines3 TD3 seed (what `run` starts)")
+    s = sub.add_parser("sb3", help="one Stable-Baselines3 TD3, SAC or DDPG seed (what `run` starts)")
+    s.add_argument("--algo", choices=[k for k in SB3_HYPER if k != "common"], default="td3")
     s.add_argument("--env", required=True)
     s.add_argument("--seed", type=int, required=True)
     s.add_argument("--steps", type=int, required=True)
@@ -367,7 +417,8 @@ def main() -> int:
     if args.what == "publish-runs":
         publish_runs(args.run_dirs, args.out)
         return 0
-    sb3_run(args.env, args.seed, args.steps, args.eval_every, args.eval_episodes, args.start_steps, args.run_dir)
+    sb3_run(args.algo, args.env, args.seed, args.steps, args.eval_every, args.eval_episodes, args.start_steps,
+            args.run_dir)
     return 0
 
 

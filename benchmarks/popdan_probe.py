@@ -101,12 +101,12 @@ def probe(env: str, config: str, seeds: list[int], steps: int, start_steps: int,
                       start_steps=start_steps,
                       pop_output=pop_output or None, progress=False, fused=False)
     with tempfile.TemporaryDirectory() as tmp, prepare_run(cfg, Path(tmp) / "run") as trainer:
-        actor, td3 = trainer.actor, trainer.td3
+        actor, td3 = trainer.actor, trainer.algorithm
         assert isinstance(actor, DAN | PopDAN)
         params = dict(actor.named_parameters())
         actor_updates = 0
         for step in range(1, steps + 1):
-            a, _ = trainer.collect.act(trainer.acting, step - 1)
+            a, _ = trainer.collect.act(trainer.acting, trainer.algorithm.explore, step - 1)
             trainer.collect.step(a, step)
             for _ in range(cfg.updates_at(step)):
                 batch = trainer.replay.sample(cfg.batch_size)

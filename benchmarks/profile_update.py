@@ -212,11 +212,11 @@ def training_step(trainer: Trainer, times: dict[str, float] | None = None) -> No
     """One training step as ``mdcsan bench`` times it (``_measure``): act, step the tasks, one
     update on a sampled batch once the random phase is over; each phase in a labelled profiler
     range, its wall time added to ``times`` (if given; the sample's also apart)."""
-    cfg, td3 = trainer.cfg, trainer.td3
+    cfg, td3 = trainer.cfg, trainer.algorithm
     t0 = time.perf_counter()
     with label("step"):
         with label("act"):
-            a, _ = trainer.collect.act(trainer.acting, trainer.step)
+            a, _ = trainer.collect.act(trainer.acting, trainer.algorithm.explore, trainer.step)
         t1 = time.perf_counter()
         with label("env"):
             trainer.collect.step(a, trainer.step + 1)

@@ -14,9 +14,14 @@
 # measurements (on Hopper-v5 neighbouring configurations share the one between them); its baseline
 # is the mean of those two. targets_table.py pairs them by their timed windows and prints the ratios.
 #
+# With ALGO=sac (or ddpg) it measures that algorithm instead, ours (`--algo sac`) against
+# Stable-Baselines3's (`sb3_throughput.py --algo sac`), the same way: mdc-san and dan, 10 seeds,
+# Hopper-v5.
+#
 # Needs the project's virtual environment activated (or its bin/ first on PATH): `mdcsan` and
 # `python` are taken from PATH.
 # Usage: bash benchmarks/targets.sh [STEPS [WARMUP]] > benchmarks/results/targets/targets-DATE.jsonl
+#        ALGO=sac bash benchmarks/targets.sh [STEPS [WARMUP]] > benchmarks/results/targets/targets-sac-DATE.jsonl
 #   STEPS measured steps (default 1000), WARMUP random steps before them (default 300; bench needs
 #   at least the batch size, 100)
 # then: python benchmarks/targets_table.py benchmarks/results/targets/targets-DATE.jsonl   (one run)
@@ -25,18 +30,28 @@
 set -euo pipefail
 steps=${1:-1000}
 warmup=${2:-300}
+algo=${ALGO:-td3}
 here=$(dirname "$0")
 ten=(0 1 2 3 4 5 6 7 8 9)
 
 sb3() {
-    python "$here/sb3_throughput.py" --env "$1" --steps "$steps" --warmup "$warmup"
+    python "$here/sb3_throughput.py" --algo "$algo" --env "$1" --steps "$steps" --warmup "$warmup"
 }
 
 ours() {
     local env=$1 actor=$2
     shift 2
-    mdcsan bench --env "$env" --actor "$actor" --seeds "$@" --steps "$steps" --warmup "$warmup" --json
+    mdcsan bench --algo "$algo" --env "$env" --actor "$actor" --seeds "$@" --steps "$steps" --warmup "$warmup" --json
 }
+
+if [ "$algo" != td3 ]; then
+    sb3 Hopper-v5
+    ours Hopper-v5 mdc-san "${ten[@]}"
+    sb3 Hopper-v5
+    ours Hopper-v5 dan "${ten[@]}"
+    sb3 Hopper-v5
+    exit 0
+fi
 
 sb3 Hopper-v5
 ours Hopper-v5 mdc-san "${ten[@]}"

@@ -1,14 +1,16 @@
 """The speed issue's targets from `benchmarks/targets.sh` runs, each figure as a ratio to
-Stable-Baselines3's TD3 (one seed) on the same task in the same run:
+Stable-Baselines3's same algorithm (TD3, or `ALGO=sac`'s SAC; one seed) on the same task in the
+same run:
 
     python benchmarks/targets_table.py RUN.jsonl                  # one run: figures, baselines, ratios
     python benchmarks/targets_table.py RUN1.jsonl RUN2.jsonl ...  # runs side by side: each run's ratio
 
-A `mdcsan bench` line is matched to its target by its env, actor and seeds fields (lines of no target
-are left out). Its baseline is the mean of the Stable-Baselines3 lines of the same env measured just
-before and just after it, found by their timed windows (the system-wide monotonic clock both
-scripts report), or, where a line has no timed window (runs of the earlier targets.sh), the mean of
-every Stable-Baselines3 line of that env in the run. A run with lines of one target in several
+A `mdcsan bench` line is matched to its target by its env, actor, seeds and algo fields (lines of no
+target are left out; a line without algo is TD3's). Its baseline is the mean of the
+Stable-Baselines3 lines of the same env and algorithm measured just before and just after it,
+found by their timed windows (the system-wide monotonic clock both scripts report), or, where a
+line has no timed window (runs of the earlier targets.sh), the mean of every Stable-Baselines3 line
+of that env in the run. A run with lines of one target in several
 precisions (the earlier targets.sh measured fp32 and bf16-mixed) gets a row per precision.
 """
 
@@ -20,7 +22,8 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
-SB3 = "stable-baselines3 TD3"
+#: What Stable-Baselines3's lines (sb3_throughput.py) begin their ``impl`` field with.
+SB3 = "stable-baselines3"
 
 
 @dataclass(frozen=True)
@@ -28,14 +31,15 @@ class Target:
     """One of the speed issues' targets: a configuration of ours and the least it must reach, as a
     multiple of Stable-Baselines3's steps/s (``gflop`` False) or in update GFLOP/s (``gflop`` True):
     ``least`` where bench trains in bf16-mixed (a CPU with fast bf16 products), ``least_fp32`` where
-    it trains in fp32 (a CPU without them; None: no target there)."""
+    it trains in fp32 (a CPU without them; None: no target there, the ratio is reported)."""
 
     env: str
     actor: str
     seeds: int
-    least: float
+    least: float | None
     least_fp32: float | None = None
     gflop: bool = False
+    algo: str = "td3"
 
     def least_for(self, precision: str) -> float | None:
         """The target for a line of ``precision``."""
@@ -45,7 +49,8 @@ class Target:
     def name(self) -> str:
         """The configuration and, for the GFLOP/s target, what is measured."""
         what = ": update GFLOP/s" if self.gflop else ""
-        return f"{self.actor} {self.seeds} seed{'s' if self.seeds > 1 else ''}, {self.env}{what}"
+        algo = f" --algo {self.algo}" if self.algo != "td3" else ""
+        return f"{self.actor}{algo} {self.seeds} seed{'s' if self.seeds > 1 else ''}, {self.env}{what}"
 
     def goal(self, precision: str) -> str:
         """The target for ``precision`` as printed: a ratio or GFLOP/s, or a dash where it has none."""
@@ -56,7 +61,8 @@ class Target:
 
     def matches(self, line: dict[str, Any]) -> bool:
         """Whether ``line`` (one `mdcsan bench --json` object) measured this target's configuration."""
-        return (line.get("env"), line.get("actor"), line.get("seeds")) == (self.env, self.actor, self.seeds)
+        return ((line.get("env"), line.get("actor"), line.get("seeds"), line.get("algo", "td3"))
+                == (self.env, self.actor, self.seeds, self.algo))
 
 
 TARGETS = (
@@ -66,6 +72,9 @@ TARGETS = (
     Target("HalfCheetah-v5", "mdc-san", 10, 4.0),
     Target("Ant-v5", "mdc-san", 10, 4.0, 2.5),
     Target("Hopper-v5", "mdc-san", 10, 250.0, gflop=True),
+    # the algorithms issue's SAC speed check: measured, no target set
+    Target("Hopper-v5", "mdc-san", 10, None, algo="sac"),
+    Target("Hopper-v5", "dan", 10, None, algo="sac"),
 )
 
 
@@ -88,7 +97,7 @@ def read_run(path: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The `mdcsan bench` lines and the Stable-Baselines3 lines of one targets.sh output file."""
     with open(path) as f:
         lines = [json.loads(line) for line in f if line.startswith("{")]
-    sb3 = [r for r in lines if r.get("impl") == SB3]
+    sb3 = [r for r in lines if str(r.get("impl", "")).startswith(SB3)]
     ours = [r for r in lines if r.get("impl", "mdcsan") == "mdcsan"]
     return ours, sb3
 
@@ -96,7 +105,7 @@ def read_run(path: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
 def baseline(line: dict[str, Any], sb3: list[dict[str, Any]]) -> float | None:
     """Stable-Baselines3's steps/s against which ``line`` is measured: the mean of the same env's
     lines just before and just after it, or of all of them where timed windows are missing."""
-    same = [s for s in sb3 if s.get("env") == line.get("env")]
+    same = [s for s in sb3 if (s.get("env"), s.get("algo", "td3")) == (line.get("env"), line.get("algo", "td3"))]
     window = line.get("timed_window")
     if window and same and all("timed_window" in s for s in same):
         before = [s for s in same if s["timed_window"][1] <= window[0]]
@@ -152,8 +161,8 @@ def met(target: Target, value: float | None, precision: str) -> str:
 def one_run(path: str) -> None:
     """Print one run's figures: ours, the baseline, the ratio and the target, per target."""
     run = figures(path)
-    print("| target | precision | layout | ours, seed-steps/s | Stable-Baselines3 TD3, steps/s (same task, same run) "
-          "| achieved | target | met |")
+    print("| target | precision | layout | ours, seed-steps/s | Stable-Baselines3, steps/s (same algorithm and task, "
+          "same run) | achieved | target | met |")
     print("|---|---|---|---|---|---|---|---|")
     for key in row_keys([run]):
         target, precision = key
@@ -182,12 +191,12 @@ def side_by_side(paths: list[str]) -> None:
         cells = " | ".join(fmt(target, v) for v in values)
         print(f"| {target.name} | {precision} | {target.goal(precision)} | {cells} | {median} | {hits} |")
     sb3_runs = [read_run(path)[1] for path in paths]
-    for env in dict.fromkeys(s.get("env") for run in sb3_runs for s in run):
+    for impl, env in dict.fromkeys((s.get("impl"), s.get("env")) for run in sb3_runs for s in run):
         means = [statistics.mean(s["seed_steps_per_s"] for s in same) if same else None
-                 for same in ([s for s in run if s.get("env") == env] for run in sb3_runs)]
+                 for same in ([s for s in run if (s.get("impl"), s.get("env")) == (impl, env)] for run in sb3_runs)]
         cells = " | ".join("" if m is None else f"{m:.1f}" for m in means)
         median = statistics.median(m for m in means if m is not None)
-        print(f"| {SB3}, {env}: steps/s |  |  | {cells} | {median:.1f} |  |")
+        print(f"| {impl}, {env}: steps/s |  |  | {cells} | {median:.1f} |  |")
 
 
 def main(paths: list[str]) -> None:
