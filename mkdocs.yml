@@ -2,7 +2,7 @@
 # broken link, a missing anchor, a page left out of the navigation or a docstring the API
 # reference cannot render. `mkdocs serve` shows it at http://127.0.0.1:8000 while you edit.
 site_name: mdcsan
-site_description: Spiking actor networks (MDC-SAN, PopSAN, ILC-SAN, DAN, Pop-DAN) trained with TD3 on Gymnasium MuJoCo, many seeds at once
+site_description: Spiking actor networks (MDC-SAN, PopSAN, ILC-SAN, DAN, Pop-DAN) trained with TD3, DDPG or SAC on Gymnasium MuJoCo, many seeds at once
 docs_dir: docs
 site_dir: site
 strict: true
@@ -19,6 +19,10 @@ nav:
   - Home: index.md
   - Install: install.md
   - Training: training.md
+  - Algorithms:
+      - TD3: algorithms/td3.md
+      - DDPG: algorithms/ddpg.md
+      - SAC: algorithms/sac.md
   - Reproducing the paper: reproducing.md
   - Report, figures and energy: report.md
   - Resume and faults: resume.md
