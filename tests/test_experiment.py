@@ -8,6 +8,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -18,8 +19,10 @@ from mdcsan.cli import build_parser, main
 from mdcsan.config import TrainConfig
 from mdcsan.errors import UserError
 from mdcsan.experiment import (
+    claim_lock,
     expand_grid,
     load_grid,
+    lock_owner,
     plan,
     run_name,
     run_state,
@@ -274,6 +277,33 @@ def test_configuration_locked_by_another_process_is_not_run(tmp_path, capsys):
         fcntl.flock(lock, fcntl.LOCK_EX)
         assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 1
     assert "busy: another process is training" in capsys.readouterr().out
+    assert not (runs / "Pendulum-v1_dan").exists()
+
+
+def test_a_lock_names_its_holder_and_ends_with_it(tmp_path, capsys):
+    """A configuration locked by another grid's process fails, naming that process (host, pid,
+    since when); once the holder is killed outright, nothing is left locked."""
+    grid = write_grid(tmp_path, ["Pendulum-v1"], ["dan"], total=100)
+    runs = tmp_path / "runs"
+    lock = plan(expand_grid(load_grid(grid)), runs)[0].lock_path
+    hold = "import sys, time; from pathlib import Path; from mdcsan.experiment import claim_lock\n" \
+        "print(claim_lock(Path(sys.argv[1])), flush=True); time.sleep(600)"
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(lock)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert int(holder.stdout.readline()) >= 0, "the holder took the lock"
+        assert claim_lock(lock) is None
+        owner = lock_owner(lock)
+        assert re.fullmatch(rf"{re.escape(socket.gethostname())} pid {holder.pid} since \d{{4}}-\d\d-\d\d [\d:]{{8}}",
+                            owner)
+        assert main(["experiment", str(grid), "--runs-dir", str(runs)]) == 1
+        out = capsys.readouterr().out
+        assert f"busy: another process is training {runs / 'Pendulum-v1_dan'}: {owner} holds its lock {lock}" in out
+    finally:
+        holder.kill()
+        holder.wait()
+    fd = claim_lock(lock)
+    assert fd is not None and fd >= 0, "a killed holder leaves no lock behind"
+    os.close(fd)
     assert not (runs / "Pendulum-v1_dan").exists()
 
 

@@ -38,11 +38,11 @@ it:
 - :mod:`~mdcsan.experiment.state`: :func:`run_state` says what a run folder needs
   (:class:`RunState`).
 - :mod:`~mdcsan.experiment.process`: the lock a configuration trains under
-  (:func:`claim_lock`), relaying a training process's output (:func:`relay`), why it failed
+  (:func:`claim_lock`, :func:`lock_owner`), relaying a training process's output (:func:`relay`), why it failed
   (:func:`exit_reason`).
 - :mod:`~mdcsan.experiment.jobs`: :func:`plan` binds configurations to run folders as
-  :class:`Job` s; an :class:`Outcome` per job makes a :class:`GridResult`; a :class:`Runner`
-  runs a list of jobs to one.
+  :class:`Job` s; an :class:`Outcome` per job (:func:`settle`, :func:`busy`, :func:`trained`)
+  makes a :class:`GridResult`; a :class:`Runner` runs a list of jobs to one.
 - :mod:`~mdcsan.experiment.local`: :class:`LocalRunner`, the jobs one after another on this
   machine: :func:`run_grid` drives a :class:`Backend` (:class:`LocalBackend`: a ``mdcsan train``
   subprocess) over the jobs, so that one failing configuration does not stop the others.
@@ -63,15 +63,15 @@ from .grid import (
     shipped_grids,
     split_seeds,
 )
-from .jobs import GridResult, Job, Outcome, Runner, Status, plan, settle, trained
+from .jobs import GridResult, Job, Outcome, Runner, Status, busy, plan, settle, trained
 from .local import Backend, LocalBackend, LocalRunner, run_grid
-from .process import claim_lock, exit_reason, last_line, relay
+from .process import claim_lock, exit_reason, last_line, lock_owner, relay
 from .ray_runner import RayRunner, run_grid_ray
 from .state import RUNNABLE, Action, RunState, run_state
 
 __all__ = [
     "AXIS_SETTINGS", "GRID_KEYS", "RUNNABLE", "Action", "Backend", "Configuration", "GridResult", "Job",
-    "LocalBackend", "LocalRunner", "Outcome", "RayRunner", "RunState", "Runner", "Status", "claim_lock",
-    "exit_reason", "expand_grid", "last_line", "load_grid", "plan", "relay", "run_grid", "run_grid_ray", "run_name",
-    "run_state", "scale", "select_tasks", "settle", "shipped_grids", "split_seeds", "trained",
+    "LocalBackend", "LocalRunner", "Outcome", "RayRunner", "RunState", "Runner", "Status", "busy", "claim_lock",
+    "exit_reason", "expand_grid", "last_line", "load_grid", "lock_owner", "plan", "relay", "run_grid", "run_grid_ray",
+    "run_name", "run_state", "scale", "select_tasks", "settle", "shipped_grids", "split_seeds", "trained",
 ]

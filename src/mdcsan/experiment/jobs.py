@@ -13,6 +13,7 @@ from typing import Literal, Protocol
 
 from ..config import train_flags
 from .grid import Configuration
+from .process import lock_owner
 from .state import RUNNABLE, Action, RunState, run_state
 
 #: What running a job did.
@@ -116,6 +117,12 @@ def settle(job: Job) -> tuple[RunState, Outcome | None]:
     if state.action == "conflict":
         return state, Outcome("failed", state.detail)
     return state, None
+
+
+def busy(job: Job) -> Outcome:
+    """The outcome of ``job`` when another process holds its lock: it fails, naming the holder."""
+    return Outcome("failed", f"busy: another process is training {job.run_dir}: {lock_owner(job.lock_path)} holds "
+                   f"its lock {job.lock_path}")
 
 
 def trained(job: Job, state: RunState, seconds: float) -> Outcome:

@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from .jobs import GridResult, Job, Outcome, settle, trained
+from .jobs import GridResult, Job, Outcome, busy, settle, trained
 from .process import claim_lock, exit_reason, relay
 from .state import RUNNABLE, run_state
 
@@ -42,7 +42,7 @@ class LocalBackend:
         """Start, resume or skip ``job`` as its run folder needs (inspected under the lock)."""
         lock = claim_lock(job.lock_path)
         if lock is None:
-            return Outcome("failed", f"busy: another process is training {job.run_dir}")
+            return busy(job)
         try:
             state, settled = settle(job)
             if settled is not None:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import codecs
 import os
 import re
+import socket
+import time
 from pathlib import Path
 from typing import IO
 
@@ -17,7 +19,10 @@ except ImportError:  # Windows: configurations are not locked against concurrent
 
 def claim_lock(path: Path) -> int | None:
     """An open file descriptor holding an exclusive lock on ``path`` (-1 where locks are not
-    available), or None when another process holds it."""
+    available), or None when another process holds it. The lock is the kernel's (``flock``), taken
+    atomically, and it ends with the last process holding the descriptor, however that process
+    ends: a killed holder leaves no stale lock behind. Who holds it (:func:`lock_owner`) is written
+    into the file."""
     if fcntl is None:
         return -1
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -27,7 +32,21 @@ def claim_lock(path: Path) -> int | None:
     except BlockingIOError:
         os.close(fd)
         return None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{socket.gethostname()} pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode(),
+              0)
     return fd
+
+
+def lock_owner(path: Path) -> str:
+    """Who took the lock on ``path`` last (:func:`claim_lock`), e.g. ``node1 pid 4242 since
+    2026-12-24 10:00:00``: the holder, when the lock is held; ``an unknown process`` where the
+    file says nothing (a lock taken by another program)."""
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        text = ""
+    return text or "an unknown process"
 
 
 def relay(source: IO[bytes], target: IO[str]) -> str:
