@@ -1,11 +1,13 @@
 """mdcsan experiment --backend ray: without Ray, a one-line way to install it; with Ray, a real
-tiny grid on a local Ray instance, a task's worker and another's training process killed midway,
-resumed from their checkpoints to the very results the local backend gives, never more
-configurations training at once than the instance has CPUs."""
+tiny grid on a local Ray instance, a task's worker frozen (told lost) then killed and another's
+training process killed midway, resumed from their checkpoints to the very results the local
+backend gives, never more configurations training at once than the instance has CPUs.
+``benchmarks/ray_cluster.py`` does the same on a two-node cluster, losing a node and the driver."""
 
 import csv
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -13,12 +15,14 @@ import time
 
 import pytest
 
+from mdcsan.checkpoint import checkpoint_step
 from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.experiment import LocalBackend, expand_grid, load_grid, plan, run_grid
 from mdcsan.experiment.ray_runner import (
     TRAIN_CHILD,
     marker_problem,
+    remove_stale_markers,
     require_ray,
     run_grid_ray,
 )
@@ -93,17 +97,28 @@ def count_training_processes(done, counts):
         counts.append(len(training_processes()))
 
 
-def kill_after_first_checkpoint(run_dir, worker, killed, errors):
-    """SIGKILL the process training ``run_dir`` (``worker``: its Ray worker instead) once its first
-    checkpoint is written, recording ``run_dir: pid`` in ``killed``; any failure into ``errors``."""
+def kill_after_first_checkpoint(run_dir, worker, killed, errors, lines):
+    """SIGKILL the process training ``run_dir`` once its first checkpoint is written, recording
+    ``run_dir: checkpoint step`` in ``killed``. ``worker``: its Ray worker instead, first frozen
+    with it (SIGSTOP), as a node that stops answering, until the driver has told it lost (a line
+    of ``lines``). Any failure into ``errors``."""
     try:
         deadline = time.monotonic() + 300  # generous: a loaded 2-core machine is slow to start tasks
         while not (run_dir / "checkpoint.pt").exists() or (found := training_process(run_dir)) is None:
             assert time.monotonic() < deadline, f"no checkpoint in {run_dir} in 300 s"
             time.sleep(0.01)
-        pid = found[1] if worker else found[0]
-        os.kill(pid, signal.SIGKILL)
-        killed[run_dir] = pid
+        process, parent = found
+        if worker:
+            for pid in (process, parent):  # the training process first: stopped, it writes nothing more
+                os.kill(pid, signal.SIGSTOP)
+            killed[run_dir] = checkpoint_step(run_dir)
+            while not any(f"{run_dir.name}: no word from its Ray worker" in line for line in lines):
+                assert time.monotonic() < deadline, f"{run_dir.name} was not told lost"
+                time.sleep(0.05)
+            os.kill(parent, signal.SIGKILL)  # the training process dies with it, stopped or not
+        else:
+            os.kill(process, signal.SIGKILL)
+            killed[run_dir] = None
     except (AssertionError, OSError) as err:
         errors.append(err)
 
@@ -118,6 +133,22 @@ def test_without_ray_the_backend_says_how_to_install_it(monkeypatch, tmp_path, c
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pip install 'mdcsan[ray]'" in err
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_killed_drivers_storage_marker_is_removed_by_the_next_grid(tmp_path):
+    """A driver killed outright leaves its marker in RUNS_DIR/.ray; the next grid removes the
+    markers of this host's drivers that are gone, and only those."""
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    folder = tmp_path / "runs" / ".ray"
+    folder.mkdir(parents=True)
+    host = socket.gethostname()
+    markers = {"grid-killed": f"{host} {gone.pid}\n", "grid-alive": f"{host} {os.getpid()}\n",
+               "grid-elsewhere": f"another-host {gone.pid}\n", "grid-unreadable": "?\n"}
+    for name, text in markers.items():
+        (folder / name).write_text(text)
+    remove_stale_markers(folder)
+    assert sorted(p.name for p in folder.iterdir()) == ["grid-alive", "grid-elsewhere", "grid-unreadable"]
 
 
 def test_a_node_that_cannot_see_the_runs_folder_says_so(tmp_path):
@@ -139,15 +170,15 @@ def test_killed_tasks_resume_to_the_local_backends_results(ray_instance, tmp_pat
     jobs = plan(configurations, runs)
     killed: dict = {}
     errors: list = []
+    lines: list[str] = []
     # killed: the Ray worker of dan, the training process of mdc-san; pop-dan, pending until a CPU frees, is not
-    killers = [threading.Thread(target=kill_after_first_checkpoint, args=(job.run_dir, worker, killed, errors))
+    killers = [threading.Thread(target=kill_after_first_checkpoint, args=(job.run_dir, worker, killed, errors, lines))
                for job, worker in zip(jobs[:2], (True, False), strict=True)]
     for killer in killers:
         killer.start()
     done, counts = threading.Event(), []
     counter = threading.Thread(target=count_training_processes, args=(done, counts))
     counter.start()
-    lines: list[str] = []
     try:
         result = run_grid_ray(jobs, echo=lambda line: (lines.append(line), print(line)))
     finally:
@@ -169,13 +200,21 @@ def test_killed_tasks_resume_to_the_local_backends_results(ray_instance, tmp_pat
             assert any(f"{name}: running again (attempt 2)" in line and "resume from step" in line for line in lines)
             assert any(f"{name}: ran, resumed at step" in line and line.endswith("failed 0)") for line in lines)
             assert "resumed at step" in (job.run_dir / "log.txt").read_text(), "retried from the checkpoint"
+            assert next(o for j, o in result.outcomes if j.name == name).detail.endswith("(attempt 2)")
+            step = killed[job.run_dir]
+            if step is not None:  # the frozen worker: told lost in one line, where it resumes included
+                told = [line for line in lines if f"{name}: no word from its Ray worker" in line]
+                assert len(told) == 1 and f"lost; resumes from step {step} of 300 when Ray retries it" in told[0]
+                assert any(f"{name}: running again (attempt 2)" in line and f"resume from step {step} of 300" in line
+                           for line in lines)
         there = tmp_path / "local" / name
         assert rows(job.run_dir / "evaluations.csv", {"wall_s"}) == rows(there / "evaluations.csv", {"wall_s"})
         assert rows(job.run_dir / "progress.csv", {"steps_per_s"}) == rows(there / "progress.csv", {"steps_per_s"})
         assert rows(job.run_dir / "firing_rates.csv", ()) == rows(there / "firing_rates.csv", ())
         assert len(rows(job.run_dir / "evaluations.csv", ())) == 6
     assert lines[1] == "ray: 3 tasks submitted  (pending 3, running 0, done 0, failed 0)"
-    assert lines[-1].endswith("(pending 0, running 0, done 3, failed 0)")
+    assert lines[-2].endswith("(pending 0, running 0, done 3, failed 0)")
+    assert lines[-1] == "ray: during the grid, configurations that trained again from their checkpoints: 2"
     assert max(counts) == 2, "2 CPUs train 2 configurations at a time, never more"
     assert not list((runs / ".ray").iterdir()), "the storage marker is removed"
 

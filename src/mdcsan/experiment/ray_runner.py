@@ -21,13 +21,23 @@ a signal the grid did not send (the OOM killer, a preemption) raises :class:`Pre
 retries too. Either way the retry resumes from the last checkpoint, up to ``max_retries`` times.
 A task that fails otherwise (its training process exits with an error, or the task raises) is not
 retried: its configuration fails, the reason's last line in its outcome.
-The training process dies with its worker (Linux: ``PR_SET_PDEATHSIG``), so a retry never races
-an orphan for the run folder. A running task that has not been heard from in :data:`LOST_S`
-seconds is shown as pending again: its worker is gone, and Ray retries it when there is room.
+The training process dies with its worker (Linux: ``PR_SET_PDEATHSIG``), and a retry takes the
+configuration's lock before it reads the run folder, so a retry never races an orphan for it: no
+configuration trains twice at once.
+
+Lost tasks and nodes: a running task that has not been heard from in :data:`LOST_S` seconds is
+shown as pending again, in one line that names the configuration and the step its retry resumes
+from (its checkpoint's, read from the run folder): its worker is gone, and Ray retries it when
+there is room. When Ray declares a node dead (its raylet missed its health checks), a line says
+so, and each configuration that was training there and not yet told lost is told so the same way.
+The grid's own actor (:class:`GridControl`) lives on the driver's node, so that losing any other
+node loses only the tasks running there. A grid that lost nodes or retried configurations ends
+with a line counting them.
 
 SIGINT or SIGTERM to the driver is passed to every running training process, which writes a
 checkpoint and stops; tasks that had not started yet do nothing. Killing the driver outright
-kills its tasks too (Ray ties them to it); running the grid again resumes them.
+kills its tasks too (Ray ties them to it); running the grid again resumes them, and removes the
+storage marker the killed driver left behind (:func:`remove_stale_markers`).
 """
 
 from __future__ import annotations
@@ -52,8 +62,9 @@ from typing import Any, Literal
 import torch
 
 from ..errors import UserError
-from .jobs import GridResult, Job, Outcome, settle, trained
+from .jobs import GridResult, Job, Outcome, busy, settle, trained
 from .process import claim_lock, exit_reason, last_line, relay
+from .state import run_state
 
 #: How to get Ray.
 INSTALL = "pip install 'mdcsan[ray]'"
@@ -82,8 +93,9 @@ from mdcsan.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 
-#: What a task reports: it started training, or its training process was killed.
-Event = tuple[int, Literal["running", "killed"], str]
+#: What a task reports: it started training (on the Ray node of the given ID), or its training
+#: process was killed.
+Event = tuple[int, Literal["running", "killed"], str, str]
 
 
 class Preempted(Exception):
@@ -106,10 +118,11 @@ class GridControl:
         self._stop = asyncio.Event()
         self._signum = 0
 
-    async def report(self, index: int, kind: Literal["running", "killed"], detail: str) -> None:
-        """Task ``index`` started training (``running``: ``detail`` says where and how), or its
-        training process was killed (``killed``: ``detail`` says how)."""
-        self._events.append((index, kind, detail))
+    async def report(self, index: int, kind: Literal["running", "killed"], detail: str, node: str) -> None:
+        """Task ``index``, on the Ray node ``node`` (its ID), started training (``running``:
+        ``detail`` says where and how), or its training process was killed (``killed``: ``detail``
+        says how)."""
+        self._events.append((index, kind, detail, node))
         if kind == "running":
             self._beats[index] = time.monotonic()
         else:
@@ -174,6 +187,7 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
         Preempted: the training process was killed by a signal the grid did not send.
     """
     stop = stopped[0].future()
+    node = require_ray().get_runtime_context().get_node_id()
     problem = marker_problem(marker)
     if problem is not None:
         return Outcome("failed", problem)
@@ -183,13 +197,13 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
     while (lock := claim_lock(job.lock_path)) is None and time.monotonic() < deadline:
         time.sleep(POLL_S)
     if lock is None:
-        return Outcome("failed", f"busy: another process is training {job.run_dir}")
+        return busy(job)
     try:
         state, settled = settle(job)
         if settled is not None:
             return settled
-        where = f"on {socket.gethostname()} (pid {os.getpid()}): {state.detail} in {job.run_dir}"
-        control.report.remote(index, "running", where)
+        where = f"on {socket.gethostname()} (node {node[:8]}, pid {os.getpid()}): {state.detail} in {job.run_dir}"
+        control.report.remote(index, "running", where, node)
         start = time.monotonic()
         proc = subprocess.Popen([sys.executable, "-c", TRAIN_CHILD, str(os.getpid()), *job.train_args(state.action)],
                                 stderr=subprocess.PIPE, pass_fds=() if lock < 0 else (lock,),
@@ -221,7 +235,7 @@ def train_task(job: Job, index: int, control: Any, stopped: list[Any], marker: P
         return Outcome("interrupted", why, seconds)
     if code < 0 or code >= 128:
         why = f"the training process was killed ({why})"
-        control.report.remote(index, "killed", why)
+        control.report.remote(index, "killed", why, node)
         raise Preempted(why)
     return Outcome("failed", why, seconds)
 
@@ -275,14 +289,17 @@ class RayRunner:
 
 class _Progress:
     """What the driver knows of each job: its state (one of :data:`PROGRESS`), how many times it
-    started training, its outcome once it has one; every change is told through ``echo``."""
+    started training and on which Ray node last, its outcome once it has one; every change is told
+    through ``echo``."""
 
     def __init__(self, jobs: Sequence[Job], max_retries: int, echo: Callable[[str], None]) -> None:
         self.jobs, self.max_retries, self.echo = jobs, max_retries, echo
         self.states = ["pending"] * len(jobs)
         self.attempts = [0] * len(jobs)
+        self.nodes = [""] * len(jobs)
         self.outcomes: list[Outcome | None] = [None] * len(jobs)
         self.lost: set[int] = set()
+        self.dead: set[str] = set()
 
     def counts(self) -> str:
         """How many jobs are in each state, e.g. ``pending 1, running 2, done 0, failed 0``."""
@@ -293,13 +310,23 @@ class _Progress:
         self.states[i] = state
         self.echo(f"[{i + 1}/{len(self.jobs)}] {self.jobs[i].name}: {what}  ({self.counts()})")
 
-    def event(self, i: int, kind: str, detail: str) -> None:
-        """Task ``i`` reported ``kind`` (see :meth:`GridControl.report`)."""
+    def resumes_from(self, i: int) -> str:
+        """Where the next attempt of job ``i`` starts, read from its run folder: the step of its
+        checkpoint."""
+        job = self.jobs[i]
+        step = run_state(job.run_dir, job.configuration.train).step
+        if step is None:
+            return "starts again from step 0 (no checkpoint yet)"
+        return f"resumes from step {step} of {job.configuration.train.total_steps}"
+
+    def event(self, i: int, kind: str, detail: str, node: str) -> None:
+        """Task ``i`` reported ``kind`` from the Ray node ``node`` (see :meth:`GridControl.report`)."""
         if self.outcomes[i] is not None:  # a report that came after the task's end
             return
         self.lost.discard(i)
         if kind == "running":
             self.attempts[i] += 1
+            self.nodes[i] = node
             again = f" again (attempt {self.attempts[i]})" if self.attempts[i] > 1 else ""
             self.tell(i, "running", f"running{again} {detail}")
         else:
@@ -311,27 +338,72 @@ class _Progress:
         for i in set(silent) - self.lost:
             if self.outcomes[i] is None and self.states[i] == "running":
                 self.lost.add(i)
-                self.tell(i, "pending", f"no word from its Ray worker in {LOST_S:g} s: lost, pending a retry")
+                self.tell(i, "pending", f"no word from its Ray worker (node {self.nodes[i][:8]}) in {LOST_S:g} s: "
+                          f"lost; {self.resumes_from(i)} when Ray retries it")
         for i in self.lost - set(silent):
+            if self.nodes[i] in self.dead:  # silent no more because its node's death ended its beats
+                continue
             self.lost.discard(i)
             if self.outcomes[i] is None:
                 self.tell(i, "running", "running: heard from again")
 
+    def node_lost(self, node: str, address: str, why: str) -> None:
+        """The Ray node ``node`` (its ID, at ``address``) is dead, for the reason ``why``: the jobs
+        training there are lost, each told once with where it resumes."""
+        self.dead.add(node)
+        self.echo(f"ray: node {node[:8]} ({address}) is dead: {why}; Ray retries its tasks on the other nodes")
+        for i in range(len(self.jobs)):
+            if self.nodes[i] == node and self.outcomes[i] is None and self.states[i] == "running":
+                self.lost.add(i)
+                self.tell(i, "pending", f"lost with its Ray node {node[:8]}: {self.resumes_from(i)} when Ray "
+                          "retries it")
+
     def finish(self, i: int, outcome: Outcome) -> None:
-        """Job ``i`` ended with ``outcome``."""
+        """Job ``i`` ended with ``outcome``; one that trained more than once says on which attempt."""
+        if self.attempts[i] > 1 and outcome.status == "ran":
+            outcome = dataclasses.replace(outcome, detail=f"{outcome.detail} (attempt {self.attempts[i]})")
         self.outcomes[i] = outcome
         state = "done" if outcome.status in ("ran", "skipped") else "failed"
         self.tell(i, state, f"{outcome.status}, {outcome.detail}")
 
+    def faults(self) -> str | None:
+        """The nodes lost and the jobs that trained more than once, in one line; None when neither."""
+        parts = []
+        if self.dead:
+            parts.append(f"Ray nodes lost: {len(self.dead)} ({', '.join(sorted(n[:8] for n in self.dead))})")
+        again = sum(a > 1 for a in self.attempts)
+        if again:
+            parts.append(f"configurations that trained again from their checkpoints: {again}")
+        return "ray: during the grid, " + "; ".join(parts) if parts else None
+
+
+def remove_stale_markers(folder: Path) -> None:
+    """Remove the storage markers in ``folder`` (``RUNS_DIR/.ray``) of grids whose driver ran on
+    this host and is gone: a driver killed outright cannot remove its own."""
+    host = socket.gethostname()
+    for marker in folder.glob("grid-*"):
+        try:
+            owner, pid = marker.read_text().split()
+            if owner == host:
+                os.kill(int(pid), 0)
+        except ProcessLookupError:
+            marker.unlink(missing_ok=True)
+        except (OSError, ValueError):  # unreadable, or a driver of another user: not ours to judge
+            continue
+
 
 def _drive(ray: types.ModuleType, jobs: Sequence[Job], cpus_per_task: int, max_retries: int,
            echo: Callable[[str], None]) -> GridResult:
-    """Submit one task per job, tell each change of state, gather the outcomes."""
+    """Submit one task per job, tell each change of state (a node's death included), gather the
+    outcomes."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
     progress = _Progress(jobs, max_retries, echo)
     markers = {}
     for runs_dir in {job.runs_dir.absolute() for job in jobs}:
         markers[runs_dir] = runs_dir / ".ray" / f"grid-{uuid.uuid4().hex}"
         markers[runs_dir].parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_markers(markers[runs_dir].parent)
         markers[runs_dir].write_text(f"{socket.gethostname()} {os.getpid()}\n")
     stopped: list[int] = []
 
@@ -344,9 +416,15 @@ def _drive(ray: types.ModuleType, jobs: Sequence[Job], cpus_per_task: int, max_r
     try:
         resources = ray.cluster_resources()
         each = f"{cpus_per_task} CPU" + "s" * (cpus_per_task > 1)
+        nodes = ray.nodes()
+        dead_before = {node["NodeID"] for node in nodes if not node["Alive"]}
+        alive = len(nodes) - len(dead_before)
         echo(f"ray: {len(jobs)} configurations, {each} each (and a GPU on cuda), on a cluster of "
-             f"{resources.get('CPU', 0):g} CPUs and {resources.get('GPU', 0):g} GPUs")
-        control = ray.remote(num_cpus=0)(GridControl).remote()
+             f"{resources.get('CPU', 0):g} CPUs and {resources.get('GPU', 0):g} GPUs on {alive} node"
+             + "s" * (alive != 1))
+        # on the driver's node, so that losing another node loses none of the grid's own state
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        control = ray.remote(num_cpus=0, scheduling_strategy=here)(GridControl).remote()
         stopped_ref = control.stopped.remote()
         task = ray.remote(train_task)
         waiting = {}
@@ -384,7 +462,14 @@ def _drive(ray: types.ModuleType, jobs: Sequence[Job], cpus_per_task: int, max_r
                 progress.finish(i, outcome)
             for event in events:
                 progress.event(*event)
+            for node in ray.nodes():
+                if not node["Alive"] and node["NodeID"] not in dead_before | progress.dead:
+                    progress.node_lost(node["NodeID"], node.get("NodeManagerAddress", "?"),
+                                       node.get("DeathReasonMessage") or "no reason given")
             progress.quiet(silent)
+        faults = progress.faults()
+        if faults:
+            echo(faults)
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
