@@ -52,8 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "as a task of a Ray cluster, concurrently (the ray extra: pip install -e '.[ray]' in the "
                    "checkout; the runs folder must be on storage every node sees)")
     p.add_argument("--address", metavar="ADDRESS",
-                   help="with --backend ray: the Ray cluster to connect to (default: RAY_ADDRESS, else a new local "
-                   "Ray instance)")
+                   help="with --backend ray: the Ray cluster to connect to, HOST:PORT of its head, or auto for the "
+                   "one `ray start` started on this machine (default: RAY_ADDRESS, else a new local Ray instance)")
     p.add_argument("--cpus-per-task", type=int, default=1, metavar="N",
                    help="with --backend ray: CPUs each configuration asks for (default 1); cuda ones also get a GPU")
     p.set_defaults(func=run)
