@@ -65,6 +65,7 @@ batch_size = 32
 buffer_size = 1000
 log_every = 20
 checkpoint_every = {checkpoint_every}
+progress = false
 """
 #: Ray's terminal colour codes, dropped from the drivers' output.
 COLOURS = r"\x1b\[[0-9;]*m"
@@ -289,15 +290,19 @@ def main() -> int:
     args = parser.parse_args()
     import ray  # the ray extra
 
+    # stdout is the report alone: what else writes there (Ray's own messages to this process) goes to stderr
+    report = os.fdopen(os.dup(sys.stdout.fileno()), "w")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False,
                             cwd=Path(__file__).parent).stdout.strip() or "unknown"
     when = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
-    print(f"# benchmarks/ray_cluster.py, {when} UTC, commit {commit}, Ray {ray.__version__}, "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start, Ray workers at niceness "
-          f"{WORKER_NICENESS}; --total-steps {args.total_steps} --checkpoint-every {args.checkpoint_every}\n")
+    header = (f"# benchmarks/ray_cluster.py, {when} UTC, commit {commit}, Ray {ray.__version__}, "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start, Ray workers at niceness "
+              f"{WORKER_NICENESS}; --total-steps {args.total_steps} --checkpoint-every {args.checkpoint_every}; "
+              "OUT: the folder of the grid and its runs")
     # short: Ray's socket paths under the temporary folders must stay under 108 characters
     temp = Path(tempfile.mkdtemp(prefix="mdcsan-ray-", dir="/tmp"))
-    out = args.out or temp
+    out = (args.out or temp).absolute()
     out.mkdir(parents=True, exist_ok=True)
     grid = out / "grid.toml"
     grid.write_text(GRID.format(total_steps=args.total_steps, checkpoint_every=args.checkpoint_every))
@@ -446,19 +451,16 @@ def main() -> int:
         else:
             shutil.rmtree(temp / "head", ignore_errors=True)
 
+    lines = [header, ""]
     for title, driver in drivers:
-        start = driver.started
-        print(f"## {title}: {shlex_join(driver.argv)}")
-        for t, line in driver.lines:
-            print(f"{t - start:7.1f} s  {re.sub(COLOURS, '', line)}")
-        print()
-    print(f"## figures (load average {os.getloadavg()[0]:.1f} at the end)")
-    for line in figures:
-        print(line)
-    print()
-    print("## checks: " + ("all passed" if not failures else f"{len(failures)} failed"))
-    for failure in failures:
-        print(f"  FAILED {failure}")
+        lines.append(f"## {title}: {shlex_join(driver.argv)}")
+        lines += [f"{t - driver.started:7.1f} s  {re.sub(COLOURS, '', line)}" for t, line in driver.lines]
+        lines.append("")
+    lines += [f"## figures (load average {os.getloadavg()[0]:.1f} at the end)", *figures, ""]
+    lines.append("## checks: " + ("all passed" if not failures else f"{len(failures)} failed"))
+    lines += [f"  FAILED {failure}" for failure in failures]
+    report.write("\n".join(line.replace(str(out), "OUT") for line in lines) + "\n")
+    report.close()
     return 1 if failures else 0
 
 
