@@ -20,6 +20,7 @@ nav:
   - Install: install.md
   - Training: training.md
   - Reproducing the paper: reproducing.md
+  - Running on a cluster: cluster.md
   - Report, figures and energy: report.md
   - Resume and faults: resume.md
   - Python API: api.md
