@@ -446,10 +446,7 @@ def main() -> int:
                 node.kill()
         if watch.overlaps:
             failures.append(f"a configuration trained in two processes at once: {watch.overlaps[:3]}")
-        if args.out is None:
-            shutil.rmtree(temp, ignore_errors=True)
-        else:
-            shutil.rmtree(temp / "head", ignore_errors=True)
+        shutil.rmtree(temp, ignore_errors=True)  # the nodes' temporary folders, and the runs without --out
 
     lines = [header, ""]
     for title, driver in drivers:
