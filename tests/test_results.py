@@ -110,7 +110,9 @@ def test_every_record_of_mdcsan_train_holds_its_full_settings():
     trained = [(f, r) for f, r in records(RESULTS) if r.get("actor") in ACTORS and "reconstructed" not in r]
     assert len(trained) > 50
     for folder, record in trained:
-        assert set(FIELDS) <= set(record), (folder, sorted(set(FIELDS) - set(record)))
+        # runs recorded before --env-kwargs existed made their task with its defaults, as from_record reads them
+        assert set(FIELDS) - {"env_kwargs"} <= set(record), (folder, sorted(set(FIELDS) - set(record)))
+        assert json.loads(json.dumps(from_record(record).env_kwargs)) == record.get("env_kwargs", {}), folder
         assert set(default_options(record["actor"])) <= set(record["actor_options"]), folder
         if record["actor"] == "pop-dan":
             assert record["pop_output"] == record["actor_options"]["pop_output"], folder

@@ -15,14 +15,22 @@ import queue
 import resource
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .config import LONG_RUN_STEPS, TrainConfig, add_flags, given_settings, machine_settings, seed_blocks
+from .config import (
+    LONG_RUN_STEPS,
+    TrainConfig,
+    add_flags,
+    env_kwargs_words,
+    given_settings,
+    machine_settings,
+    seed_blocks,
+)
 from .envs import check_task
 from .errors import UserError
 from .machine import cpu_cores
@@ -31,8 +39,8 @@ from .train import Trainer, prepare_run
 #: The seeds ``mdcsan bench`` trains together unless told otherwise.
 DEFAULT_SEEDS = tuple(range(10))
 #: The training settings ``mdcsan bench`` takes, as flags of ``mdcsan train``.
-BENCHED = ("env", "actor", "coding", "neuron", "seeds", "batch_size", "buffer_size", "eval_episodes", "device",
-           "precision", "fused", "workers")
+BENCHED = ("env", "env_kwargs", "actor", "coding", "neuron", "seeds", "batch_size", "buffer_size", "eval_episodes",
+           "device", "precision", "fused", "workers")
 #: Where ``mdcsan bench``'s defaults differ from training's.
 BENCH_DEFAULTS: dict[str, Any] = {"seeds": list(DEFAULT_SEEDS), "eval_episodes": 2, "fused": True}
 
@@ -63,16 +71,16 @@ def benchmark(env: str = "Hopper-v5", actor: str = "mdc-san", seeds: Sequence[in
               steps: int = 3000, warmup: int = 300, device: str = "cpu", fused: bool = True, precision: str = "fp32",
               eval_episodes: int = 2, threads: int | None = None, batch_size: int = 100,
               buffer_size: int = TrainConfig.buffer_size, coding: str | None = None, neuron: str | None = None,
-              ready: Callable[[], object] | None = None) -> dict[str, Any]:
+              env_kwargs: Mapping[str, Any] | None = None, ready: Callable[[], object] | None = None) -> dict[str, Any]:
     """Measure ``steps`` training steps of ``seeds`` trained together after ``warmup`` random
     steps and ``warmup // 3`` warm-up training steps; ``ready`` (if given) is
     called between the warm-up and the timed steps. The replay store has training's capacity
     unless ``buffer_size`` says otherwise, so per-step costs that grow with it show. Returns a
     flat dict of figures (see ``mdcsan bench --help``). ``coding`` and ``neuron``: a spiking actor's
-    (None: the actor's own)."""
-    cfg = bench_config(warmup, env=env, actor=actor, coding=coding, neuron=neuron, seeds=list(seeds),
-                       eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size, device=device,
-                       fused=fused, precision=precision)
+    (None: the actor's own); ``env_kwargs``: keyword arguments of ``gymnasium.make`` for the task."""
+    cfg = bench_config(warmup, env=env, env_kwargs=dict(env_kwargs or {}), actor=actor, coding=coding, neuron=neuron,
+                       seeds=list(seeds), eval_episodes=eval_episodes, batch_size=batch_size, buffer_size=buffer_size,
+                       device=device, fused=fused, precision=precision)
     check_bench(cfg, steps, warmup)
     if threads:
         torch.set_num_threads(threads)
@@ -133,7 +141,7 @@ def _measure(trainer: Trainer, steps: int, warmup: int, ready: Callable[[], obje
     e = len(cfg.seeds)
     per_seed = steps / train_s
     return {
-        "env": cfg.env, "actor": cfg.actor, "coding": trainer.actor.options.get("coding"),
+        "env": cfg.env, "env_kwargs": cfg.env_kwargs, "actor": cfg.actor, "coding": trainer.actor.options.get("coding"),
         "neuron": trainer.actor.options.get("neuron"), "seeds": e, "first_seed": cfg.seeds[0], "processes": 1,
         "steps": steps, "device": cfg.device,
         "fused": cfg.use_fused(),
@@ -219,7 +227,8 @@ def format_result(r: dict[str, Any]) -> str:
     total = sum(split.values())
     parts = ", ".join(f"{k} {v:.2f} s ({100 * v / total:.0f}%)" for k, v in split.items())
     procs = f" in each of {r['processes']} processes" if r["processes"] > 1 else ""
-    return (f"{r['env']} {r['actor']} x{r['seeds']} seeds ({r['device']}, {r['precision']}, "
+    task = " ".join([r["env"], *env_kwargs_words(r["env_kwargs"])])
+    return (f"{task} {r['actor']} x{r['seeds']} seeds ({r['device']}, {r['precision']}, "
             f"fused={r['fused']}, {r['threads']} threads{procs})\n"
             f"  per seed   {r['steps_per_s_per_seed']:.1f} steps/s\n"
             f"  aggregate  {r['seed_steps_per_s']:.1f} seed-steps/s\n"
@@ -263,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
     check_bench(bench_config(args.warmup, **kwargs), args.steps, args.warmup)
     if given_workers is not None:
         check_processes(given_workers, kwargs["seeds"])
-    check_task(kwargs["env"])
+    check_task(kwargs["env"], kwargs["env_kwargs"])
     # what a long training run with these settings would take on this machine
     layout, notes = machine_settings(TrainConfig(**{k: kwargs[k] for k in ("env", "actor", "seeds", "device",
                                                                             "precision")},

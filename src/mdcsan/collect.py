@@ -75,7 +75,7 @@ class Collector:
     def __init__(self, cfg: TrainConfig, device: torch.device, failure_hint: Callable[[str], str]) -> None:
         e = len(cfg.seeds)
         self.cfg, self.device, self.failure_hint = cfg, device, failure_hint
-        self.envs, self.spec = make_envs(cfg.env, e)
+        self.envs, self.spec = make_envs(cfg.env, e, cfg.env_kwargs)
         self.norm = RunningNorm(e, self.spec.obs_dim, device, mode=cfg.obs_norm)
         self.replay = ReplayStore(e, self.spec.obs_dim, self.spec.act_dim, cfg.buffer_size, device)
         # with --norm-every K: each step's pre-step observations, merged into the statistics by K

@@ -13,10 +13,11 @@ flag (``--eval-every``) from the command line, as its keyword (``eval_every``) f
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import typing
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -60,6 +61,9 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
 SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
 #: Settings that only spiking actors take.
 SPIKING_SETTINGS = ("coding", "neuron", "timesteps", "dn_theta", "det_threshold", "connections", "readout")
+#: Words of ``--env-kwargs`` that are a Python literal misspelt, and the literal: refused rather
+#: than passed on as text (the text ``false`` is true).
+MISSPELT_LITERALS = {"true": "True", "false": "False", "none": "None", "null": "None"}
 
 
 def flag(help: str, **argparse_options: Any) -> dict[str, Any]:
@@ -76,6 +80,10 @@ class TrainConfig:
     env: str = field(default="Hopper-v5", metadata=flag(
         "Gymnasium task id; mdcsan adds AntNoContactForces-v5, Ant-v5 observing no contact forces, as the paper's Ant",
         metavar="ID"))
+    env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=flag(
+        "keyword arguments of gymnasium.make for the task, KEY=VALUE each; VALUE is read as a Python literal "
+        "(0.5, True, None, (0.8, 2.0), 'text'), else as plain text (xml_file=walker2d.xml: Walker2d-v5 with the "
+        "paper's foot friction)", nargs="*", metavar="KEY=VALUE", type=str))
     actor: str = field(default="mdc-san", metadata=flag(f"actor network: {', '.join(ACTORS)}", choices=list(ACTORS)))
     seeds: list[int] = field(default_factory=lambda: [0],
                              metadata=flag("seeds, trained together (default 0)", nargs="+", metavar="S"))
@@ -155,6 +163,12 @@ class TrainConfig:
         f"minutes of compilation on first use; default: on for runs of at least {LONG_RUN_STEPS} steps)",
         action=argparse.BooleanOptionalAction))
 
+    def __post_init__(self) -> None:
+        # one form of the task's keyword arguments, the same before and after config.json: its lists
+        # as tuples (JSON reads tuples back as lists)
+        if isinstance(self.env_kwargs, dict):
+            self.env_kwargs = {k: _tuples(v) for k, v in self.env_kwargs.items()}
+
     def first_update_step(self) -> int:
         """Gradient updates are made at the steps after this one (``update_start``; default the
         end of the random phase)."""
@@ -209,6 +223,7 @@ class TrainConfig:
         for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
             if not low <= getattr(self, name) <= high:
                 raise UserError(f"{spell(name)} must lie in [{low}, {high}], got {getattr(self, name)}")
+        check_env_kwargs(self.env_kwargs)
         try:
             torch.device(self.device)
         except RuntimeError:
@@ -338,7 +353,7 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
         if choices is not None:
             options.setdefault("metavar", "{" + ",".join(choices) + "}")
         if "action" not in options:
-            options["type"] = scalar_type(name)
+            options.setdefault("type", scalar_type(name))
         parser.add_argument(*flags, dest=name, help=text, default=argparse.SUPPRESS, **options)
 
 
@@ -347,14 +362,109 @@ def _as_typed(value: Any) -> str:
     ``off`` for a switch."""
     if isinstance(value, bool):
         return "on" if value else "off"
+    if isinstance(value, dict):
+        return " ".join(env_kwargs_words(value))
     if isinstance(value, list | tuple):
         return " ".join(str(v) for v in value)
     return str(value)
 
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
-    """The settings a parsed command line gave (flags added by :func:`add_flags`)."""
-    return {k: v for k, v in vars(args).items() if k in FIELDS}
+    """The settings a parsed command line gave (flags added by :func:`add_flags`), the words of
+    ``--env-kwargs`` read into their keyword arguments (:func:`parse_env_kwargs`)."""
+    given = {k: v for k, v in vars(args).items() if k in FIELDS}
+    if "env_kwargs" in given:
+        given["env_kwargs"] = parse_env_kwargs(given["env_kwargs"])
+    return given
+
+
+def parse_env_kwargs(words: Sequence[str]) -> dict[str, Any]:
+    """The keyword arguments of ``gymnasium.make`` that ``--env-kwargs`` words give, each
+    ``KEY=VALUE`` (:func:`read_env_value`), checked (:func:`check_env_kwargs`). Raises
+    :class:`UserError` naming the word: no ``=``, a KEY that is no Python name or given twice, a
+    misspelt literal."""
+    kwargs: dict[str, Any] = {}
+    for word in words:
+        key, eq, text = word.partition("=")
+        if not eq or not key.isidentifier():
+            raise UserError(f"{spell('env_kwargs')} takes KEY=VALUE words, KEY a Python name, got {word!r}: e.g. "
+                            f"{spell('env_kwargs')} xml_file=walker2d.xml reset_noise_scale=0.01")
+        if key in kwargs:
+            raise UserError(f"{spell('env_kwargs')} gives {key} twice ({key}={env_value_word(kwargs[key])} and "
+                            f"{word}): give it once")
+        kwargs[key] = read_env_value(key, text)
+    check_env_kwargs(kwargs)
+    return kwargs
+
+
+def read_env_value(key: str, text: str) -> Any:
+    """The value of ``--env-kwargs KEY=TEXT``: ``TEXT`` read as a Python literal
+    (``ast.literal_eval``: ``0.5``, ``True``, ``None``, ``(0.8, 2.0)``, ``'text'``), else ``TEXT``
+    itself, so that a file name needs no quotes (``walker2d.xml``). ``true``, ``false``, ``none``
+    and ``null`` in any case but Python's are refused (:data:`MISSPELT_LITERALS`): as text they
+    would pass for true."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        pass
+    literal = MISSPELT_LITERALS.get(text.strip().lower())
+    if literal is not None:
+        raise UserError(f"{spell('env_kwargs')} {key}={text}: write {literal} (Python's spelling), or "
+                        f"{key}='{text}' for the text")
+    return text
+
+
+def env_value_word(value: Any) -> str:
+    """``value`` as ``--env-kwargs KEY=VALUE`` writes it, read back by :func:`read_env_value` as
+    itself: text that reads as itself plain (``walker2d.xml``), anything else as Python writes it
+    (``0.5``, ``'1'``, ``(0.8, 2.0)``)."""
+    if isinstance(value, str) and value:
+        try:
+            if read_env_value("", value) == value:
+                return value
+        except UserError:
+            pass
+    return repr(value)
+
+
+def env_kwargs_words(kwargs: Mapping[str, Any]) -> list[str]:
+    """The ``--env-kwargs`` words giving ``kwargs`` (:func:`env_value_word`), in their order."""
+    return [f"{key}={env_value_word(value)}" for key, value in kwargs.items()]
+
+
+def check_env_kwargs(kwargs: Any) -> None:
+    """Raise :class:`UserError` unless ``kwargs`` (``env_kwargs``) is a table of Python names to
+    values that config.json records as they are: None, booleans, numbers, text, and tuples, lists
+    and tables (text keys) of these. What the task makes of them is checked where it is made
+    (:func:`mdcsan.envs.check_task`)."""
+    if not isinstance(kwargs, dict):
+        raise UserError(f"{spell('env_kwargs')} must be a dict of keyword arguments of gymnasium.make, got "
+                        f"{kwargs!r}")
+    for key, value in kwargs.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise UserError(f"{spell('env_kwargs')}: {key!r} is not a keyword (a Python name)")
+        if not _recordable(value):
+            raise UserError(f"{spell('env_kwargs')}: {key}={value!r} cannot be recorded in config.json; give "
+                            "None, a boolean, a number, text, or a tuple, list or dict of these")
+
+
+def _recordable(value: Any) -> bool:
+    if value is None or isinstance(value, bool | int | float | str):
+        return True
+    if isinstance(value, tuple | list):
+        return all(_recordable(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _recordable(v) for k, v in value.items())
+    return False
+
+
+def _tuples(value: Any) -> Any:
+    """``value`` with every list, also inside tuples and dicts, a tuple."""
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
 
 
 def from_record(record: dict[str, Any]) -> TrainConfig:
@@ -499,6 +609,8 @@ def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[st
         flag = flag_name(name)
         if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
             flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
+        elif isinstance(value, dict):
+            flags += [flag, *env_kwargs_words(value)]
         elif isinstance(value, list):
             flags += [flag, *map(str, value)]
         else:

@@ -2,20 +2,25 @@
 
 mdcsan trains on a Gymnasium task whose observation is a 1-D Box (a vector of numbers) and whose
 action is a 1-D Box with finite bounds (:func:`check_spaces`); any other task is refused in one
-line when it is made.
+line when it is made. A task is made with the keyword arguments of ``gymnasium.make`` a run gives
+(``--env-kwargs``, :attr:`~mdcsan.config.TrainConfig.env_kwargs`); those the task refuses are
+refused in one line that names the argument and says what Gymnasium said
+(:func:`check_task`).
 """
 
 from __future__ import annotations
 
 import copy
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.registration import parse_env_id
 
+from .config import spell
 from .errors import UserError
 
 #: Tasks mdcsan registers with Gymnasium on import, each a variant of a Gymnasium task: id -> the
@@ -75,22 +80,22 @@ def _latest_version(name: str, namespace: str | None) -> str | None:
     return f"{prefix}{name}-v{max(versions)}"
 
 
-def make_env(env_id: str, render_mode: str | None = None) -> gym.Env:
-    """``gym.make(env_id)`` with errors that say what to use instead.
+def make_env(env_id: str, render_mode: str | None = None, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+    """``gym.make(env_id, **env_kwargs)`` with errors that say what to use instead.
 
     Raises:
         UserError: unknown id; a retired version (the message names the maintained one); a task
-            whose spaces are not a Box observation and a bounded Box action.
+            whose spaces are not a Box observation and a bounded Box action; keyword arguments the
+            task refuses (naming the argument and what Gymnasium said).
     """
     try:
         ns, name, version = parse_env_id(env_id)
     except gym.error.Error as err:
         raise UserError(f"{env_id!r} is not a Gymnasium task id (expected e.g. 'Hopper-v5'): {err}") from None
     latest = _latest_version(name, ns)
+    kwargs = dict(env_kwargs or {})
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            env = gym.make(env_id, render_mode=render_mode)
+        env = _gym_make(env_id, render_mode, kwargs)
     except (gym.error.Error, ImportError, gym.error.DependencyNotInstalled) as err:
         if latest is not None and latest != env_id:
             raise UserError(
@@ -98,8 +103,43 @@ def make_env(env_id: str, render_mode: str | None = None) -> gym.Env:
             ) from None
         raise UserError(f"cannot make task {env_id!r}: {err}; give a registered Gymnasium id such as Hopper-v5, or "
                         "MODULE:ID to import the module that registers your task") from None
+    except Exception as err:  # the task's own constructor, on keyword arguments it does not take
+        if not kwargs:
+            raise
+        raise _kwargs_refused(env_id, kwargs, err, lambda kw: _gym_make(env_id, render_mode, kw).close()) from None
     check_spaces(env, env_id)
     return env
+
+
+def _gym_make(env_id: str, render_mode: str | None, kwargs: Mapping[str, Any]) -> gym.Env:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return gym.make(env_id, render_mode=render_mode, **kwargs)
+
+
+def _kwargs_refused(env_id: str, kwargs: Mapping[str, Any], err: Exception,
+                   attempt: Callable[[dict[str, Any]], object]) -> UserError:
+    """The one-line refusal of keyword arguments ``kwargs`` that made ``env_id`` raise ``err``:
+    the argument at fault (the first that fails alone in ``attempt``, which raises as making or
+    stepping the task with its argument does; all of them where none fails alone), what Gymnasium
+    said, and what to change."""
+    culprit = dict(kwargs)
+    if len(kwargs) > 1:
+        for key, value in kwargs.items():
+            try:
+                attempt({key: value})
+            except Exception:
+                culprit = {key: value}
+                break
+    said = " ".join(f"{type(err).__name__}: {err}".split())
+    if isinstance(err, TypeError) and "unexpected keyword argument" in str(err):
+        fix = f"give only keywords that {env_id} takes (its Gymnasium documentation lists them)"
+    elif isinstance(err, OSError):
+        fix = ("give a file that exists: ./PATH or /PATH from the working directory, or the bare name of a model "
+               "Gymnasium ships (e.g. walker2d.xml)")
+    else:
+        fix = f"give a value of the type {env_id} takes (its Gymnasium documentation lists them)"
+    return UserError(f"{spell('env_kwargs', culprit)}: {env_id} refused it ({said}); {fix}")
 
 
 def check_spaces(env: gym.Env, env_id: str) -> None:
@@ -118,12 +158,34 @@ def check_spaces(env: gym.Env, env_id: str) -> None:
                         "task to clip its actions to a finite range")
 
 
-def check_task(env_id: str) -> TaskSpec:
+def check_task(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> TaskSpec:
     """Make the task ``env_id`` once (:func:`make_env`'s checks), close it and return its spec: for
-    a command to refuse a bad task in one line before it starts processes that would make it."""
-    env = make_env(env_id)
+    a command to refuse a bad task in one line before it starts processes that would make it. With
+    ``env_kwargs``, the task is also reset and stepped once (the action at the middle of its
+    bounds), so that a value it stores unchecked (a weight given as text) is refused here, not in
+    the middle of a run."""
+    env = make_env(env_id, env_kwargs=env_kwargs)
     try:
-        return task_spec(env, env_id)
+        spec = task_spec(env, env_id)
+        if env_kwargs:
+            try:
+                _step_once(env, spec)
+            except Exception as err:
+                raise _kwargs_refused(env_id, env_kwargs, err, lambda kw: _step_new(env_id, kw)) from None
+        return spec
+    finally:
+        env.close()
+
+
+def _step_once(env: gym.Env, spec: TaskSpec) -> None:
+    env.reset(seed=0)
+    env.step(((spec.act_low + spec.act_high) / 2).astype(env.action_space.dtype))
+
+
+def _step_new(env_id: str, kwargs: Mapping[str, Any]) -> None:
+    env = _gym_make(env_id, None, kwargs)
+    try:
+        _step_once(env, task_spec(env, env_id))
     finally:
         env.close()
 
@@ -140,9 +202,12 @@ def task_spec(env: gym.Env, env_id: str) -> TaskSpec:
     )
 
 
-def make_envs(env_id: str, n: int) -> tuple[list[gym.Env], TaskSpec]:
-    """``n`` independent copies of a task and its spec. Seeding happens at the first reset."""
-    envs = [make_env(env_id) for _ in range(n)]
+def make_envs(env_id: str, n: int, env_kwargs: Mapping[str, Any] | None = None) -> tuple[list[gym.Env], TaskSpec]:
+    """``n`` independent copies of a task made with ``env_kwargs`` and its spec, the keyword
+    arguments checked first (:func:`check_task`). Seeding happens at the first reset."""
+    if env_kwargs:
+        check_task(env_id, env_kwargs)
+    envs = [make_env(env_id, env_kwargs=env_kwargs) for _ in range(n)]
     return envs, task_spec(envs[0], env_id)
 
 

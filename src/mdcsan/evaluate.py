@@ -20,8 +20,8 @@ import torch
 from torch import Tensor
 
 from .actors import stack_members
-from .config import from_record, read_record
-from .envs import make_env, to_bounds
+from .config import add_flags, env_kwargs_words, from_record, given_settings, read_record
+from .envs import check_task, make_env, to_bounds
 from .errors import UserError
 from .replay import RunningNorm
 from .runs import Policy, last_evaluations, load_policy, policy_seeds
@@ -39,13 +39,14 @@ DEFAULT_EPISODES = 10
 
 
 class Evaluator:
-    """E x n evaluation tasks, made once and reused at every evaluation."""
+    """E x n evaluation tasks, made once (with the keyword arguments ``env_kwargs`` of
+    ``gymnasium.make``) and reused at every evaluation."""
 
     def __init__(self, env_id: str, n_groups: int, episodes: int, seed_base: int = 0,
-                 max_steps: int | None = None) -> None:
+                 max_steps: int | None = None, *, env_kwargs: Mapping[str, Any] | None = None) -> None:
         if episodes < 1:
             raise UserError(f"the number of evaluation episodes must be at least 1, got {episodes}")
-        self.envs = [[make_env(env_id) for _ in range(episodes)] for _ in range(n_groups)]
+        self.envs = [[make_env(env_id, env_kwargs=env_kwargs) for _ in range(episodes)] for _ in range(n_groups)]
         self.n_groups, self.episodes, self.seed_base = n_groups, episodes, seed_base
         limit = self.envs[0][0].spec.max_episode_steps if self.envs[0][0].spec else None
         self.max_steps = max_steps or limit or 1000
@@ -123,31 +124,34 @@ def actor_act(forward: Forward, normalize: Callable[[Tensor], Tensor], act_low: 
 
 def run_protocol(run_dir: Path) -> dict[str, Any]:
     """How ``run_dir``'s training evaluated: ``seed_base`` (its ``eval_seed``), ``episodes``,
-    ``fused`` (whether its actor ran compiled) and ``blocks`` (the seeds it evaluated together: its
-    worker blocks, else all its seeds). A folder not trained by ``mdcsan train`` (an imported
-    policy's) gets seed base 0, :data:`DEFAULT_EPISODES` episodes, no compilation and one block."""
+    ``fused`` (whether its actor ran compiled), ``blocks`` (the seeds it evaluated together: its
+    worker blocks, else all its seeds) and ``env_kwargs`` (the keyword arguments its task was made
+    with). A folder not trained by ``mdcsan train`` (an imported policy's) gets seed base 0,
+    :data:`DEFAULT_EPISODES` episodes, no compilation, one block and the task's defaults."""
     record = read_record(run_dir) if (Path(run_dir) / "config.json").is_file() else {}
     if "total_steps" not in record:
         return {"seed_base": 0, "episodes": DEFAULT_EPISODES, "fused": False,
-                "blocks": [record.get("seeds", policy_seeds(run_dir))]}
+                "blocks": [record.get("seeds", policy_seeds(run_dir))], "env_kwargs": {}}
     cfg = from_record(record)
     return {"seed_base": cfg.eval_seed, "episodes": cfg.eval_episodes, "fused": cfg.use_fused(),
-            "blocks": record.get("worker_seeds") or [cfg.seeds]}
+            "blocks": record.get("worker_seeds") or [cfg.seeds], "env_kwargs": cfg.env_kwargs}
 
 
-def evaluate_block(policies: Sequence[Policy], episodes: int, seed_base: int, fused: bool) -> dict[str, Any]:
+def evaluate_block(policies: Sequence[Policy], episodes: int, seed_base: int, fused: bool,
+                   env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Evaluate seeds trained together as their run evaluated them: one E-seed actor
     (:func:`~mdcsan.actors.stack_members`) acting on every seed's episodes at once, observations
     normalised by the run's statistics exactly as in training, on the CPU, the forward pass
     compiled as the run's was (``fused``). Random input spikes are drawn from torch's generator
     seeded with the first seed (training drew them from its running generator: such runs repeat
-    their numbers here, but not their training's). Returns :func:`evaluate_with_rates`'s result."""
+    their numbers here, but not their training's). The task is made with ``env_kwargs``. Returns
+    :func:`evaluate_with_rates`'s result."""
     first = policies[0]
     actor = stack_members([p.actor for p in policies]).eval()
     mean, var = (torch.as_tensor(np.stack([getattr(p, k) for p in policies])) for k in ("obs_mean", "obs_var"))
     norm = RunningNorm.with_moments(mean, var, clip=first.clip, eps=first.eps, mode=first.obs_norm)
     forward = compile_static(actor.forward_with_stats, "cpu") if fused else actor.forward_with_stats
-    evaluator = Evaluator(first.env_id, len(policies), episodes, seed_base)
+    evaluator = Evaluator(first.env_id, len(policies), episodes, seed_base, env_kwargs=env_kwargs)
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(first.seed)
@@ -158,14 +162,15 @@ def evaluate_block(policies: Sequence[Policy], episodes: int, seed_base: int, fu
 
 
 def evaluate_run(run_dir: Path, episodes: int | None = None, seeds: list[int] | None = None,
-                 seed_base: int | None = None, fused: bool | None = None) -> dict[int, dict[str, float]]:
+                 seed_base: int | None = None, fused: bool | None = None,
+                 env_kwargs: Mapping[str, Any] | None = None) -> dict[int, dict[str, float]]:
     """Evaluate the saved policies of a run folder as its training evaluated them
-    (:func:`run_protocol`, :func:`evaluate_block`): ``episodes``, ``seed_base`` and ``fused``
-    default to the run's, and each block of seeds trained together is evaluated whole (``seeds``:
-    report only these). On the kind of CPU and the PyTorch that trained it, the policies of a
-    run's last evaluation (with a deterministic input coding) give that evaluation's numbers in
-    ``evaluations.csv`` to the bit. Returns per seed ``return_mean``, ``return_std``,
-    ``length_mean``."""
+    (:func:`run_protocol`, :func:`evaluate_block`): ``episodes``, ``seed_base``, ``fused`` and
+    ``env_kwargs`` (its task's keyword arguments) default to the run's, and each block of seeds
+    trained together is evaluated whole (``seeds``: report only these). On the kind of CPU and
+    the PyTorch that trained it, the policies of a run's last evaluation (with a deterministic
+    input coding) give that evaluation's numbers in ``evaluations.csv`` to the bit. Returns per
+    seed ``return_mean``, ``return_std``, ``length_mean``."""
     available = policy_seeds(run_dir)
     if not available:
         raise UserError(f"{run_dir} holds no policies: is it a run folder that reached an evaluation?")
@@ -182,7 +187,8 @@ def evaluate_run(run_dir: Path, episodes: int | None = None, seeds: list[int] | 
             continue
         stats = evaluate_block([load_policy(run_dir, s) for s in block], episodes or protocol["episodes"],
                                protocol["seed_base"] if seed_base is None else seed_base,
-                               protocol["fused"] if fused is None else fused)
+                               protocol["fused"] if fused is None else fused,
+                               protocol["env_kwargs"] if env_kwargs is None else env_kwargs)
         results.update({s: {k: float(stats[k][i]) for k in ("return_mean", "return_std", "length_mean")}
                         for i, s in enumerate(block)})
     return {s: results[s] for s in wanted}
@@ -226,30 +232,42 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="instead, render one episode (reset with SEED_BASE) of the first seed given, or the lowest, "
                    "offscreen to an MP4 file")
     p.add_argument("--max-steps", type=int, default=1000, help="longest video episode, in steps (default 1000)")
+    add_flags(p, ["env_kwargs"], helps={
+        "env_kwargs": "keyword arguments of gymnasium.make for the task instead of the run's --env-kwargs, KEY=VALUE "
+        "each, read as `mdcsan train --env-kwargs` reads them; none: the task's defaults (default: the run's)"})
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     protocol = run_protocol(args.run_dir)
     seed_base = protocol["seed_base"] if args.seed_base is None else args.seed_base
+    env_kwargs = given_settings(args).get("env_kwargs", protocol["env_kwargs"])
+    own_task = env_kwargs == protocol["env_kwargs"]
+    first = args.seeds[0] if args.seeds else None
+    if not own_task:
+        env_id = load_policy(args.run_dir, first).env_id
+        check_task(env_id, env_kwargs)  # before a video or minutes of compilation
+        print(f"on {env_id} made with {' '.join(env_kwargs_words(env_kwargs)) or 'its defaults'}, not as the run "
+              "trained")
     if args.video is not None:
         from .video import render_episode
 
-        policy = load_policy(args.run_dir, args.seeds[0] if args.seeds else None)
-        path = render_episode(policy.env_id, policy.act, args.video, seed=seed_base, max_steps=args.max_steps)
+        policy = load_policy(args.run_dir, first)
+        path = render_episode(policy.env_id, policy.act, args.video, seed=seed_base, max_steps=args.max_steps,
+                              env_kwargs=env_kwargs)
         print(f"seed {policy.seed}: wrote {path}")
         return 0
     if args.fused is not False and protocol.get("fused"):
         print("compiling the actor's forward pass as the run did (minutes with a cold compilation cache; "
               "--no-fused skips it)", file=sys.stderr)
     episodes = args.episodes or protocol["episodes"]
-    results = evaluate_run(args.run_dir, episodes, args.seeds, seed_base, args.fused)
+    results = evaluate_run(args.run_dir, episodes, args.seeds, seed_base, args.fused, env_kwargs)
     print(f"{'seed':>6} {'return_mean':>12} {'return_std':>11} {'length_mean':>12}")
     for s, r in results.items():
         print(f"{s:>6} {r['return_mean']:>12.1f} {r['return_std']:>11.1f} {r['length_mean']:>12.1f}")
     means = np.array([r["return_mean"] for r in results.values()])
     print(f"{'all':>6} {means.mean():>12.1f} {means.std():>11.1f}   ({len(means)} seeds x {episodes} episodes)")
     as_trained = args.fused in (None, protocol["fused"])
-    if episodes == protocol["episodes"] and seed_base == protocol["seed_base"] and as_trained:
+    if episodes == protocol["episodes"] and seed_base == protocol["seed_base"] and as_trained and own_task:
         print(against_recorded(args.run_dir, results))
     return 0

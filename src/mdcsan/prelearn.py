@@ -65,8 +65,8 @@ SHOWN_K = (1, 2, 3)
 #: and input coding.
 PRELEARN_DEFAULTS: dict[str, Any] = {"env": "AntNoContactForces-v5", "coding": "pop"}
 #: The training settings ``mdcsan prelearn`` takes, as flags of ``mdcsan train``.
-PRELEARN_FLAGS = ("env", "seeds", "total_steps", "eval_every", "eval_episodes", "start_steps", "coding", "timesteps",
-                  "batch_size", "buffer_size", "actor_lr", "device", "precision", "progress")
+PRELEARN_FLAGS = ("env", "env_kwargs", "seeds", "total_steps", "eval_every", "eval_episodes", "start_steps", "coding",
+                  "timesteps", "batch_size", "buffer_size", "actor_lr", "device", "precision", "progress")
 
 
 def learned_thetas(run_dir: Path) -> np.ndarray:

@@ -101,7 +101,7 @@ class Trainer:
         self.logs = RunLogs(self.run_dir, cfg.seeds, cfg.tensorboard)
         self.collect = Collector(cfg, self.device, self.checkpoints.after_failure)
         self.norm, self.replay, spec = self.collect.norm, self.collect.replay, self.collect.spec
-        self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed)
+        self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed, env_kwargs=cfg.env_kwargs)
         try:
             self.actor = make_actor(cfg.actor, spec.obs_dim, spec.act_dim, 1.0, cfg.seeds,
                                     **cfg.actor_options()).to(self.device)
@@ -393,7 +393,7 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
         # checked here, before any process starts: a worker would find a bad task only after the
         # run folder was made
         layout.validate()
-        check_task(layout.env)
+        check_task(layout.env, layout.env_kwargs)
         if resume is None:
             clear_run_dir(folder, force)
         return run_workers(layout, folder, notes), folder

@@ -17,8 +17,9 @@ import functools
 import os
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -97,6 +98,7 @@ def render_episode(
     fps: int | None = None,
     width: int = 480,
     height: int = 480,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> Path:
     """Run one episode of ``env_id`` with ``act`` and write its frames to the MP4 file ``out``.
 
@@ -105,7 +107,8 @@ def render_episode(
     actions. The video holds the frame after reset and one frame after each action (so
     ``steps + 1`` frames of ``height x width`` RGB) at ``fps`` frames per second, by default the
     task's ``render_fps`` (real time). ``width`` and ``height`` must be even (H.264 with 4:2:0
-    chroma). Returns ``out`` as a :class:`~pathlib.Path`.
+    chroma). The task is made with the keyword arguments ``env_kwargs`` of ``gymnasium.make``.
+    Returns ``out`` as a :class:`~pathlib.Path`.
     """
     out = Path(out)
     if out.suffix.lower() != ".mp4":
@@ -119,7 +122,7 @@ def render_episode(
     imageio = _imageio_ffmpeg()
     backend = select_gl_backend()
     try:
-        env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
+        env = gym.make(env_id, render_mode="rgb_array", width=width, height=height, **(env_kwargs or {}))
     except gym.error.Error as err:
         raise UserError(f"cannot make task {env_id!r} ({err}): "
                         "pass a Gymnasium MuJoCo task id such as Hopper-v5") from err
