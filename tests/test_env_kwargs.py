@@ -14,6 +14,8 @@ import mdcsan
 from mdcsan.cli import build_parser, main
 from mdcsan.config import TrainConfig, from_record, given_settings, parse_env_kwargs, read_config, train_flags
 from mdcsan.errors import UserError
+from mdcsan.experiment import expand_grid, load_grid
+from mdcsan.experiment.grid import env_kwargs_id
 from mdcsan.train import prepare_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,4 +165,49 @@ def test_eval_makes_the_task_as_the_run_did_unless_told_otherwise(trained, capsy
     assert "evaluations.csv" not in out
     err = refusal(["eval", str(trained), "--env-kwargs", "frobnicate=1"], capsys)
     assert err.startswith("mdcsan eval: error: --env-kwargs frobnicate=1: Hopper-v5 refused it (TypeError: ")
+
+
+GRID = """
+tasks = ["Hopper-v5", "Walker2d-v5"]
+actors = ["dan", "mdc-san"]
+
+[train]
+seeds = [0, 1]
+total_steps = 300
+eval_every = 100
+start_steps = 40
+"""
+
+
+def test_a_grid_gives_a_task_its_keyword_arguments_and_its_cells_folders_of_their_own(tmp_path, capsys):
+    path = tmp_path / "friction.toml"
+    path.write_text(GRID + '\n[env_kwargs."Walker2d-v5"]\nxml_file = "walker2d.xml"\nhealthy_z_range = [0.8, 2.0]\n')
+    configurations = expand_grid(load_grid(path))
+    kwargs = {"xml_file": "walker2d.xml", "healthy_z_range": (0.8, 2.0)}
+    ident = env_kwargs_id(kwargs)
+    assert ident == env_kwargs_id({"healthy_z_range": [0.8, 2.0], "xml_file": "walker2d.xml"})
+    assert [c.name for c in configurations] == ["Hopper-v5_dan", "Hopper-v5_mdc-san_pop_dn",
+                                                f"Walker2d-v5_dan_kw-{ident}", f"Walker2d-v5_mdc-san_pop_dn_kw-{ident}"]
+    assert [c.train.env_kwargs for c in configurations] == [{}, {}, kwargs, kwargs]
+    assert main(["experiment", str(path), "--dry-run", "--runs-dir", str(tmp_path / "runs")]) == 0
+    out = capsys.readouterr().out
+    assert (f"Walker2d-v5_dan_kw-{ident}: start a new run\n    mdcsan train --run-dir "
+            f"{tmp_path / 'runs' / f'Walker2d-v5_dan_kw-{ident}'} --env Walker2d-v5 --env-kwargs xml_file=walker2d.xml "
+            "'healthy_z_range=(0.8, 2.0)' --actor dan") in out
+
+
+@pytest.mark.parametrize("top, tables, message", [
+    ("", '[env_kwargs."Ant-v5"]\nx = 1\n', "env_kwargs of ['Ant-v5'], which are not among the grid's tasks"),
+    ('env_kwargs = {xml_file = "walker2d.xml"}\n', "", "'env_kwargs' must hold a table per task"),
+    ("", '[env_kwargs."Walker2d-v5"]\nxml_file = "no-such-walker.xml"\n',
+     '[env_kwargs."Walker2d-v5"]: --env-kwargs xml_file=no-such-walker.xml: Walker2d-v5 refused it (OSError: File'),
+    ("", '[train.env_kwargs]\nx = 1\n', 'env_kwargs are set in a table of their own, [env_kwargs."TASK"], not in '
+     "[train]"),
+])
+def test_a_grids_keyword_arguments_are_checked_when_it_is_read(top, tables, message, tmp_path):
+    path = tmp_path / "g.toml"
+    path.write_text(top + GRID + tables)
+    with pytest.raises(UserError) as refused:
+        expand_grid(load_grid(path))
+    assert message in str(refused.value) and "\n" not in str(refused.value), str(refused.value)
 

@@ -13,6 +13,9 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     seeds = [0, 1, 2]                           # (flag name with '_' for '-'), shared by all
     total_steps = 1_000_000
 
+    [env_kwargs."Ant-v5"]                       # optional, per task: `--env-kwargs`, keyword
+    ctrl_cost_weight = 0.25                     # arguments of gymnasium.make for its cells
+
 The configurations are the product tasks x actors x codings x neurons, in that order; codings,
 neurons and the spiking-only settings (:data:`~mdcsan.config.SPIKING_SETTINGS`) do not apply to,
 nor multiply, the non-spiking actors (``dan``, ``pop-dan``), and ``pop_outputs`` (``--pop-output``)
@@ -22,8 +25,11 @@ seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR``,
 spiking configuration whose ``[train]`` sets ``dn_theta`` (pre-learned neuron parameters in place
 of theta*) adds ``_theta-ID``, ID naming the file's four values, not its path
 (:func:`~mdcsan.experiment.grid.theta_id`; e.g. ``Hopper-v5_mdc-san_pop_dn_theta-1a2b3c4d``), so
-that it never shares theta*'s folder. Grids that share a configuration with the same settings
-share its run folder.
+that it never shares theta*'s folder; likewise a task with ``env_kwargs`` adds ``_kw-ID`` to the
+names of its configurations, ID naming the arguments
+(:func:`~mdcsan.experiment.grid.env_kwargs_id`; e.g. ``Walker2d-v5_dan_kw-1a2b3c4d``). A task's
+keyword arguments are checked when the grid is read, by making the task once. Grids that share a
+configuration with the same settings share its run folder.
 
 Running a grid again does only what is missing: a run whose checkpoint has reached its total steps
 is skipped, an unfinished one is resumed from its checkpoint (``total_steps`` may have grown), a

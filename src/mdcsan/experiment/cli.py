@@ -29,8 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         epilog="Shipped grids (the paper's protocol: seeds 0-9, 1M steps, evaluation every 10k steps over 10 "
         "episodes, 10k random start steps): " + "; ".join(shipped) + ". A grid file is TOML: tasks = [...], "
         "actors = [...], optional codings = [...] and neurons = [...] (spiking actors only) and pop_outputs = [...] "
-        "(pop-dan only), and a [train] table "
-        "of other `mdcsan train` settings (seeds, total_steps, eval_every, ...).")
+        "(pop-dan only), a [train] table of other `mdcsan train` settings (seeds, total_steps, eval_every, ...), "
+        "and per task an optional [env_kwargs.\"TASK\"] table of its keyword arguments of gymnasium.make "
+        "(--env-kwargs; its run folders are named NAME_kw-ID).")
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",
                    help="steps per seed instead of the grid's, more than its random start steps (10000 in the "

@@ -15,7 +15,7 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -24,11 +24,12 @@ from typing import Any
 from ..actors import ACTORS, POP_OUTPUTS, SpikingActor, default_options
 from ..coding import CODINGS
 from ..config import HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
+from ..envs import check_task
 from ..errors import UserError
 from ..neurons import NEURON_KINDS
 
 #: Top-level keys of a grid file.
-GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "pop_outputs", "train")
+GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "pop_outputs", "env_kwargs", "train")
 #: Training settings that the grid's axes set; they cannot appear in ``[train]``.
 AXIS_SETTINGS = ("env", "actor", "coding", "neuron", "pop_output")
 
@@ -81,6 +82,7 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     codings = _names(grid, "codings", label, allowed=CODINGS)
     neurons = _names(grid, "neurons", label, allowed=NEURON_KINDS)
     pop_outputs = _names(grid, "pop_outputs", label, allowed=POP_OUTPUTS)
+    task_kwargs = _task_kwargs(grid.get("env_kwargs", {}), tasks, label)
     train = _train_settings(grid.get("train", {}), label)
     configurations = []
     for task in tasks:
@@ -95,7 +97,8 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
                 outputs: list[str | None] = [*pop_outputs] if actor == "pop-dan" and pop_outputs else [None]
                 axes = [(None, None, o) for o in outputs]
             for coding, neuron, pop_output in axes:
-                cfg = TrainConfig(**with_protocol({"env": task, "actor": actor, "coding": coding, "neuron": neuron,
+                cfg = TrainConfig(**with_protocol({"env": task, "env_kwargs": copy.deepcopy(task_kwargs.get(task, {})),
+                                                   "actor": actor, "coding": coding, "neuron": neuron,
                                                    "pop_output": pop_output, **copy.deepcopy(settings)}))
                 try:
                     name = run_name(cfg)
@@ -109,14 +112,20 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
                         "list each task, actor, coding and neuron once")
     for c in configurations:
         _validate(c, label)
+    for task, kwargs in task_kwargs.items():
+        try:
+            check_task(task, kwargs)
+        except UserError as err:
+            raise UserError(f'{label}: [env_kwargs."{task}"]: {err}') from None
     return configurations
 
 
 def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     """The run folder name of a configuration: ``TASK_ACTOR``, plus ``_CODING_NEURON`` for a
     spiking actor, ``_theta-ID`` where ``dn_theta`` replaces the dynamic neurons' theta* (ID:
-    :func:`theta_id` of the parameters it gives) and ``_OUTPUT`` (its output units) for
-    ``pop-dan``, each part reduced to letters, digits, '.' and '-'.
+    :func:`theta_id` of the parameters it gives), ``_OUTPUT`` (its output units) for ``pop-dan``
+    and ``_kw-ID`` where ``env_kwargs`` makes the task otherwise than its defaults (ID:
+    :func:`env_kwargs_id`), each part reduced to letters, digits, '.' and '-'.
 
     Args:
         cfg: the configuration's settings.
@@ -132,6 +141,8 @@ def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
             parts.append(f"theta-{theta_id(cfg.actor_options()['theta'] if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
+    if cfg.env_kwargs:
+        parts.append(f"kw-{env_kwargs_id(cfg.env_kwargs)}")
     return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
 
 
@@ -141,6 +152,13 @@ def theta_id(theta: Sequence[float]) -> str:
     the SHA-256 of the JSON list of the four floats (as Python writes a float: the shortest text
     that reads back as it)."""
     return hashlib.sha256(json.dumps([float(v) for v in theta]).encode()).hexdigest()[:8]
+
+
+def env_kwargs_id(kwargs: Mapping[str, Any]) -> str:
+    """A short name of a task's keyword arguments, the same on every machine for the same
+    arguments in any order: the first 8 hex digits of the SHA-256 of their JSON object, keys
+    sorted (tuples written as lists, as config.json records them)."""
+    return hashlib.sha256(json.dumps(dict(kwargs), sort_keys=True).encode()).hexdigest()[:8]
 
 
 def scale(configurations: Sequence[Configuration], total_steps: int | None = None,
@@ -229,6 +247,19 @@ def _names(grid: dict[str, Any], key: str, label: str, required: bool = False,
     return values
 
 
+def _task_kwargs(table: Any, tasks: Sequence[str], label: str) -> dict[str, dict[str, Any]]:
+    """The grid's ``[env_kwargs."TASK"]`` tables: per task of ``tasks`` that has one, the keyword
+    arguments of ``gymnasium.make`` that all its configurations train with (checked with the
+    configurations' other settings)."""
+    if not isinstance(table, dict) or not all(isinstance(v, dict) for v in table.values()):
+        raise UserError(f'{label}: \'env_kwargs\' must hold a table per task, e.g. [env_kwargs."Walker2d-v5"] '
+                        'with xml_file = "walker2d.xml" under it')
+    unknown = [t for t in table if t not in tasks]
+    if unknown:
+        raise UserError(f"{label}: env_kwargs of {unknown}, which are not among the grid's tasks: {', '.join(tasks)}")
+    return {task: kwargs for task, kwargs in table.items() if kwargs}
+
+
 def _train_settings(table: Any, label: str) -> dict[str, Any]:
     """The grid's ``[train]`` table as :class:`TrainConfig` keyword arguments, each key and type
     checked (an int is taken for a float setting)."""
@@ -239,6 +270,9 @@ def _train_settings(table: Any, label: str) -> dict[str, Any]:
         if key in AXIS_SETTINGS:
             raise UserError(f"{label}: '{key}' is set by the grid's tasks, actors, codings, neurons and "
                             "pop_outputs, not in [train]")
+        if key == "env_kwargs":
+            raise UserError(f'{label}: a task\'s env_kwargs are set in a table of their own, [env_kwargs."TASK"], '
+                            "not in [train]")
         if key not in HINTS:
             raise UserError(f"{label}: [train] has an unknown setting '{key}'; the settings are the flags of "
                             "`mdcsan train` with '_' for '-' (see mdcsan train --help)")
