@@ -3,6 +3,7 @@ real MuJoCo tasks: read from the command line, refused in one line where they or
 wrong, recorded with the run and kept through a resume, a task of their own in grids and reports,
 and Walker2d-v5 made with the paper's foot friction."""
 
+import csv
 import json
 import shutil
 from pathlib import Path
@@ -11,6 +12,7 @@ import pytest
 import torch
 
 import mdcsan
+from mdcsan.analysis.report import make_report
 from mdcsan.cli import build_parser, main
 from mdcsan.config import TrainConfig, from_record, given_settings, parse_env_kwargs, read_config, train_flags
 from mdcsan.errors import UserError
@@ -211,3 +213,43 @@ def test_a_grids_keyword_arguments_are_checked_when_it_is_read(top, tables, mess
         expand_grid(load_grid(path))
     assert message in str(refused.value) and "\n" not in str(refused.value), str(refused.value)
 
+
+def write_run(path, env, actor, returns, env_kwargs=None):
+    """A run folder as training writes it, seed K's one evaluation at step 10000 returning returns[K]."""
+    path.mkdir(parents=True)
+    config = {"env": env, "actor": actor, "seeds": list(range(len(returns))), "total_steps": 10000,
+              "eval_every": 10000, **({"env_kwargs": env_kwargs} if env_kwargs is not None else {})}
+    (path / "config.json").write_text(json.dumps(config))
+    with (path / "evaluations.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["seed", "step", "return_mean", "return_std", "length_mean", "wall_s"])
+        w.writerows([seed, 10000, ret, 1.0, 1000, 0.5] for seed, ret in enumerate(returns))
+    return path
+
+
+def test_a_report_keeps_cells_of_other_keyword_arguments_apart_and_names_them(tmp_path):
+    """Walker2d-v5 with the paper's friction is a task of its own: its seeds 0 and 1 are not pooled
+    with the default Walker2d's seeds 0 and 1, the paper's orderings are checked on it, its rows
+    stand beside the paper's Walker2d numbers, and the scores across tasks count Walker2d once."""
+    friction = {"xml_file": "walker2d.xml"}
+    runs = [write_run(tmp_path / "h-dan", "Hopper-v5", "dan", [100, 200]),
+            write_run(tmp_path / "h-mdc", "Hopper-v5", "mdc-san", [300, 400]),
+            write_run(tmp_path / "w-dan", "Walker2d-v5", "dan", [100, 300], env_kwargs={}),
+            write_run(tmp_path / "w-mdc", "Walker2d-v5", "mdc-san", [200, 400]),
+            write_run(tmp_path / "f-dan", "Walker2d-v5", "dan", [500, 700], env_kwargs=friction),
+            write_run(tmp_path / "f-mdc", "Walker2d-v5", "mdc-san", [50, 60], env_kwargs=friction)]
+    written = make_report(runs, tmp_path / "out")
+    label = "Walker2d-v5 (xml_file=walker2d.xml)"
+    rows = {(r["task"], r["configuration"]): r for r in written["rows"]}
+    assert rows[(label, "dan")]["final_iqm"] == 600 and rows[("Walker2d-v5", "dan")]["final_iqm"] == 200
+    assert rows[(label, "dan")]["n_seeds"] == 2 and rows[(label, "dan")]["runs"] == str(tmp_path / "f-dan")
+    table = written["table_md"].read_text()
+    assert f"| {label} | dan | **600.0** |" in table
+    (beside,) = [line for line in table.splitlines() if line.startswith(f"| {label} | dan | 10k | 600.0 |")]
+    assert beside.endswith("| 4139 | 4340 |")  # the paper's Walker2d and Xu et al.'s
+    assert f"| {label} | Fig. 3, Table 1 | mdc-san | dan | reversed: 55.0 vs 600.0 |" in table
+    across = table.split("## Across tasks")[1]
+    assert "Hopper-v5 150.0, Walker2d-v5 200.0)" in across
+    assert f"left out as variants of a task above with its defaults: {label}." in across
+    assert "| dan | 2 | 4 |" in across
+    assert (tmp_path / "out" / "curves_Walker2d-v5_xml_file_walker2d.xml.png").is_file()

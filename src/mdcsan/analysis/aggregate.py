@@ -87,14 +87,16 @@ def _p_of_improvement(a: dict[str, Any], b: dict[str, Any], names: tuple[str, st
 class Aggregate:
     """The tasks scored together: ``tasks`` (in the rows' order), ``scores[configuration][task]``
     (each seed's final return over the task's :data:`NORMALISER` IQM, ``normaliser[task]``), the
-    configurations on every task (``configurations``, in the rows' order) and those left out with
-    the tasks they have (``left_out``)."""
+    configurations on every task (``configurations``, in the rows' order), those left out with
+    the tasks they have (``left_out``), and the tasks left out as variants of a task id scored
+    with its defaults (``variants``)."""
 
     tasks: list[str]
     normaliser: dict[str, float]
     scores: dict[str, dict[str, np.ndarray]]
     configurations: list[str]
     left_out: dict[str, list[str]]
+    variants: list[str]
 
 
 def aggregate(rows: list[dict[str, Any]]) -> Aggregate | None:
@@ -103,10 +105,14 @@ def aggregate(rows: list[dict[str, Any]]) -> Aggregate | None:
     A task qualifies with a :data:`NORMALISER` row of positive final IQM and at least one other
     row comparable with it (the same conventions, evaluated last at the same step, as
     :func:`~mdcsan.analysis.published.orderings` compares); only those comparable rows count.
-    A configuration is aggregated where it has such a row on every qualifying task."""
+    A configuration is aggregated where it has such a row on every qualifying task. Each task id
+    counts once: a task made with other keyword arguments (``env_kwargs``) than those of rows of
+    its id with the defaults is a variant of it, left out."""
+    defaults = {r["env"] for r in rows if not r["env_kwargs"]}
+    variants = list(dict.fromkeys(r["task"] for r in rows if r["env_kwargs"] and r["env"] in defaults))
     normaliser: dict[str, float] = {}
     members: dict[str, list[dict[str, Any]]] = {}
-    for task in dict.fromkeys(r["task"] for r in rows):
+    for task in dict.fromkeys(r["task"] for r in rows if r["task"] not in variants):
         of_task = [r for r in rows if r["task"] == task]
         base = next((r for r in of_task if r["configuration"] == NORMALISER), None)
         if base is None or not base["final_iqm"] > 0:
@@ -125,7 +131,7 @@ def aggregate(rows: list[dict[str, Any]]) -> Aggregate | None:
             scores.setdefault(r["configuration"], {})[task] = np.asarray(r["final_returns"]) / normaliser[task]
     every = [c for c in scores if len(scores[c]) == len(tasks)]
     return Aggregate(tasks, normaliser, scores, every,
-                     {c: [t for t in tasks if t in scores[c]] for c in scores if c not in every})
+                     {c: [t for t in tasks if t in scores[c]] for c in scores if c not in every}, variants)
 
 
 def aggregate_rows(agg: Aggregate, n_boot: int, seed: int = 0) -> list[dict[str, Any]]:

@@ -189,15 +189,16 @@ def task_family(task: str) -> str:
 
 def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For every table row of ours (``make_report``'s rows) of a configuration as published
-    (:data:`AS_PUBLISHED`) whose actor has a published number on its task, the row's numbers beside
-    each :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
+    (:data:`AS_PUBLISHED`) whose actor has a published number on its task (the family of its
+    Gymnasium id ``env``, whatever keyword arguments made it), the row's numbers beside each
+    :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
     ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``, ``final_ci_low``,
     ``final_ci_high``, ``final_step_max``, and one per source, its :attr:`PublishedTable.source`."""
     out = []
     for row in rows:
         if not AS_PUBLISHED.get(row["actor"], Side(row["actor"])).matches(row):
             continue
-        family = task_family(row["task"])
+        family = task_family(row["env"])
         published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan) for t in PUBLISHED}
         if all(math.isnan(v) for v in published.values()):
             continue

@@ -1,9 +1,12 @@
 """``mdcsan report``: run folders to the paper's learning curves (Fig. 3, 4, 6) and Table 1.
 
 A configuration is the actor plus every actor option that differs from that actor's default (so
-``mdc-san`` with the ``pop-det`` coding is ``mdc-san (coding=pop-det)``). Runs of the same task
-and configuration in several folders are merged: their seeds are pooled (a seed may appear in only
-one of them). Other settings of the runs (TD3 hyper-parameters, total steps) are not compared.
+``mdc-san`` with the ``pop-det`` coding is ``mdc-san (coding=pop-det)``). A task is the Gymnasium
+id and the keyword arguments of ``gymnasium.make`` its runs made it with (``--env-kwargs``), named
+beside the id where there are any (:func:`task_label`: ``Walker2d-v5 (xml_file=walker2d.xml)``,
+a task of its own). Runs of the same task and configuration in several folders are merged: their
+seeds are pooled (a seed may appear in only one of them). Other settings of the runs (TD3
+hyper-parameters, total steps) are not compared.
 
 Statistics (see :mod:`mdcsan.analysis.stats`): the curve and the Table 1 number at each evaluation
 step average the seeds evaluated at that step; NaN returns are dropped; the table number is the
@@ -43,7 +46,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
 from ..actors import ACTORS, default_options, recorded_options
-from ..config import TrainConfig, read_record, with_protocol
+from ..config import TrainConfig, env_value_word, from_record, read_record, with_protocol
 from ..errors import UserError
 from . import aggregate, energy, published
 from .stats import (
@@ -86,11 +89,13 @@ RATE_COLUMNS = ("task", "configuration", "layer", "step", "rate_mean", "rate_std
 
 @dataclass(frozen=True)
 class Run:
-    """One run folder: its task, configuration label, evaluations (one dict per row, keys
-    ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)), the steps of
-    its random phase, the training conventions that differ from the defaults (as in the label,
-    e.g. ``"obs_norm=clip"``; empty for none), every actor option, defaults filled in, as JSON
-    stores them, and the MuJoCo version it trained with (empty where the record has none)."""
+    """One run folder: its task (:func:`task_label`), configuration label, evaluations (one dict
+    per row, keys ``seed`` (int), ``step`` (int), ``return_mean`` (float, NaN when missing)), the
+    steps of its random phase, the training conventions that differ from the defaults (as in the
+    label, e.g. ``"obs_norm=clip"``; empty for none), every actor option, defaults filled in, as
+    JSON stores them, the MuJoCo version it trained with (empty where the record has none), and
+    the task's Gymnasium id (``env``) and keyword arguments (``env_kwargs``; empty for the
+    defaults)."""
 
     path: Path
     task: str
@@ -101,6 +106,8 @@ class Run:
     conventions: str = ""
     options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     mujoco: str = ""
+    env: str = ""
+    env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -112,6 +119,15 @@ def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
         return actor
     names = [k for k in LEADING_OPTIONS if k in differ] + sorted(k for k in differ if k not in LEADING_OPTIONS)
     return f"{actor} ({', '.join(f'{k}={_format_option(differ[k])}' for k in names)})"
+
+
+def task_label(env: str, env_kwargs: Mapping[str, Any]) -> str:
+    """A task as the report names it: its Gymnasium id ``env``, followed by the keyword arguments
+    of ``gymnasium.make`` its runs gave, sorted, where there are any (``Walker2d-v5
+    (xml_file=walker2d.xml)``)."""
+    if not env_kwargs:
+        return env
+    return f"{env} ({', '.join(f'{k}={env_value_word(env_kwargs[k])}' for k in sorted(env_kwargs))})"
 
 
 def load_run(run_dir: Path, until: int | None = None) -> Run:
@@ -130,6 +146,9 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     if not isinstance(options, dict):
         raise UserError(f"'actor_options' in {config_path} must be a JSON object")
     options = recorded_options(config["actor"], options)
+    if not isinstance(config.get("env_kwargs", {}), dict):
+        raise UserError(f"'env_kwargs' in {config_path} must be a JSON object")
+    env_kwargs = from_record({"env_kwargs": config.get("env_kwargs", {})}).env_kwargs
     evaluations = _read_evaluations(run_dir, config.get("seeds"))
     if until is not None:
         evaluations = [e for e in evaluations if e["step"] <= until]
@@ -148,10 +167,10 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
         raise UserError(f"'start_steps' in {config_path} must be a whole number")
     label = configuration_label(config["actor"], {**options, **conventions})
     versions = config.get("versions")
-    return Run(run_dir, config["env"], config["actor"], label, evaluations, start_steps,
+    return Run(run_dir, task_label(config["env"], env_kwargs), config["actor"], label, evaluations, start_steps,
                ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)),
                {**_actor_defaults(config["actor"]), **_plain(options)},
-               str(versions.get("mujoco", "")) if isinstance(versions, dict) else "")
+               str(versions.get("mujoco", "")) if isinstance(versions, dict) else "", config["env"], env_kwargs)
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
@@ -401,7 +420,8 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
     area = list(after.values())
     area_low, area_high = iqm_bootstrap_ci(area, n_boot=N_BOOT, seed=0)
     return {
-        "task": task, "configuration": label, "actor": runs[0].actor,
+        "task": task, "env": runs[0].env, "env_kwargs": dict(runs[0].env_kwargs), "configuration": label,
+        "actor": runs[0].actor,
         "max_avg_return": best["max_return"], "max_avg_step": best["step"], "max_avg_seeds": best["n_seeds"],
         "final_iqm": iqm(values), "final_ci_low": low, "final_ci_high": high,
         "after_start_iqm": iqm(area), "after_start_ci_low": area_low, "after_start_ci_high": area_high,
@@ -805,6 +825,8 @@ def _aggregate_markdown(agg: aggregate.Aggregate | None, scored: list[dict[str, 
          f"NeurIPS 2021: each task's seeds resampled on their own, {N_BOOT} resamples, `scipy.stats.bootstrap`). "
          "Only configurations with a row on every one of these tasks are scored"
          + (f"; left out: {left}." if left else ".")
+         + (" Each task id counts once: left out as variants of a task above with its defaults: "
+            + ", ".join(agg.variants) + "." if agg.variants else "")
          + " `profiles.png`: each configuration's performance profile, the fraction of runs above each "
          "normalised score, averaged over the tasks, with its pointwise 95% band."),
         "",
