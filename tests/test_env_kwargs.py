@@ -8,6 +8,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -15,6 +16,7 @@ import mdcsan
 from mdcsan.analysis.report import make_report
 from mdcsan.cli import build_parser, main
 from mdcsan.config import TrainConfig, from_record, given_settings, parse_env_kwargs, read_config, train_flags
+from mdcsan.envs import make_env
 from mdcsan.errors import UserError
 from mdcsan.experiment import expand_grid, load_grid
 from mdcsan.experiment.grid import env_kwargs_id
@@ -26,6 +28,32 @@ SHORT = ["--env", "Hopper-v5", "--actor", "dan", "--seeds", "0", "--total-steps"
          "--log-every", "20", "--no-progress"]
 #: Hopper-v5 with a smaller reset noise and a narrower healthy angle (a tuple): what the trained run takes.
 KWARGS = ["reset_noise_scale=0.001", "healthy_angle_range=(-0.15, 0.15)"]
+
+
+def foot_frictions(env):
+    """The sliding friction of Walker2d's right (``foot_geom``) and left (``foot_left_geom``) foot."""
+    model = env.unwrapped.model
+    return [float(model.geom_friction[model.geom(name).id][0]) for name in ("foot_geom", "foot_left_geom")]
+
+
+def test_walker2d_v5_with_gymnasiums_walker2d_xml_has_v3s_foot_friction_and_no_other_change():
+    """Gymnasium's walker2d.xml (Walker2d-v4's model, kept from v2 and v3) gives the right foot 0.9
+    and the left 1.9; Walker2d-v5's own walker2d_v5.xml gives both 1.9. Nothing else of the model
+    differs."""
+    v5, v3_friction = make_env("Walker2d-v5"), make_env("Walker2d-v5", env_kwargs={"xml_file": "walker2d.xml"})
+    try:
+        assert foot_frictions(v5) == [1.9, 1.9]
+        assert foot_frictions(v3_friction) == [0.9, 1.9]
+        a, b = v5.unwrapped.model, v3_friction.unwrapped.model
+        differ = np.argwhere(a.geom_friction != b.geom_friction)
+        assert [a.geom(int(i)).name for i in np.unique(differ[:, 0])] == ["foot_geom"]
+        for name in ("body_mass", "body_inertia", "geom_size", "geom_pos", "jnt_range", "dof_damping",
+                     "actuator_gear", "actuator_ctrlrange"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert a.opt.timestep == b.opt.timestep and v5.unwrapped.frame_skip == v3_friction.unwrapped.frame_skip
+    finally:
+        v5.close()
+        v3_friction.close()
 
 
 def test_values_are_python_literals_else_text_and_the_flags_give_them_back():
