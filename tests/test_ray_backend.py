@@ -125,7 +125,7 @@ def kill_after_first_checkpoint(run_dir, worker, killed, errors, lines):
 
 def test_without_ray_the_backend_says_how_to_install_it(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
-    with pytest.raises(UserError, match=r"needs Ray, which is not installed: pip install 'mdcsan\[ray\]'"):
+    with pytest.raises(UserError, match=r"needs Ray, which is not installed: pip install -e '\.\[ray\]' in the mdcsan checkout"):
         require_ray()
     (tmp_path / "grid.toml").write_text(GRID)
     assert main(["experiment", str(tmp_path / "grid.toml"), "--runs-dir", str(tmp_path / "runs"),
