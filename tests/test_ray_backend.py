@@ -49,17 +49,20 @@ progress = false
 
 @pytest.fixture(scope="module")
 def ray_instance():
-    """A local Ray instance of 2 CPUs, its workers on one thread; the test is skipped without Ray."""
+    """A local Ray instance of 2 CPUs, its workers on one thread and at niceness 0 (Ray's 15 starves
+    them on a machine busy with other work); the test is skipped without Ray."""
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
-    old = os.environ.get("OMP_NUM_THREADS")
-    os.environ["OMP_NUM_THREADS"] = "1"
+    settings = {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0"}
+    old = {name: os.environ.get(name) for name in settings}
+    os.environ.update(settings)
     ray.init(num_cpus=2, include_dashboard=False)
     yield ray
     ray.shutdown()
-    if old is None:
-        del os.environ["OMP_NUM_THREADS"]
-    else:
-        os.environ["OMP_NUM_THREADS"] = old
+    for name, value in old.items():
+        if value is None:
+            del os.environ[name]
+        else:
+            os.environ[name] = value
 
 
 def rows(path, drop):
