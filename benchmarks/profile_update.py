@@ -19,7 +19,7 @@ put in one category by its name (and, for eager code, by the range it runs in):
   backward (kernels ``cpp_fused_*`` whose fused operations include ``gt`` or ``lt``: the spike
   ``V > threshold`` and the pseudo-gradient window ``|V - threshold| < window``; nothing else in the
   update compares); without ``--fused``, the eager operations inside ``run_layer_fast``'s autograd
-  Functions ``_DNChain`` / ``_LIFChain``, forward and (hand-derived) backward;
+  Functions ``DNChain`` / ``LIFChain``, forward and (hand-derived) backward;
 - matmul: oneDNN / MKL matrix products (``aten::bmm``, ``mm``, ``addmm``, ``baddbmm``, ``mkldnn`` /
   ``onednn`` ops, and the compiled graphs' extern kernels ``aoti_torch_cpu_bmm_out`` and the like);
 - elementwise (other): the other fused C++ kernels (ReLU, bias adds, losses, encoder, decoder, ...)

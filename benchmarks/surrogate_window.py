@@ -47,7 +47,8 @@ def window_figures(policy: Policy, states: np.ndarray) -> tuple[list[dict[str, f
         trace = actor.trace(obs, generator)  # trace[l][t]: layer l's neuron state after step t
         figures = []
         for neuron, states in zip(actor.neurons, trace, strict=True):
-            inside = sum(((s.v - neuron.threshold).abs() < neuron.window).float().mean().item() for s in states)
+            window = neuron.surrogate.width  # rect's
+            inside = sum(((s.v - neuron.threshold).abs() < window).float().mean().item() for s in states)
             counts = torch.stack([s.spikes for s in states]).sum(0)[0]  # [B, n]
             figures.append({"in_window": inside / actor.timesteps,
                             "constant": (counts == counts[:1]).all(0).float().mean().item(),

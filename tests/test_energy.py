@@ -10,7 +10,8 @@ import torch
 
 from mdcsan.actors import make_actor
 from mdcsan.analysis import energy
-from mdcsan.analysis.energy import E_AC_PJ, E_MAC_PJ, actor_ops, count_ops, energy_table
+from mdcsan.analysis.energy import E_AC_PJ, E_MAC_PJ, actor_ops, energy_table
+from mdcsan.ensemble import count_ops
 from mdcsan.errors import UserError
 
 TINY = {"hidden_sizes": [3], "pop_size": 2, "out_pop_size": 2}  # 2 obs dims, 1 action: 4 -> 3 -> 2

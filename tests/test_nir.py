@@ -28,16 +28,15 @@ from mdcsan.cli import main
 from mdcsan.coding import CODINGS, integrator_voltages
 from mdcsan.errors import UserError
 from mdcsan.neurons import LIF, simulate
+from mdcsan.neurons.lif import cubalif_decays, lif_to_cubalif
 from mdcsan.nir_export import (
     DEFAULT_DT,
     NIR_FORMAT,
     NIRHost,
     check_exportable,
-    cubalif_decays,
     export_nir,
     integrator_decay,
     integrator_node,
-    lif_to_cubalif,
     read_nir,
     reference_spikes,
     to_nir,

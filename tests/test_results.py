@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from mdcsan.actors import ACTORS, default_options
+from mdcsan.actors import ACTORS, default_options, recorded_options
 from mdcsan.config import FIELDS, from_record
 from mdcsan.experiment.grid import block_name, run_name, theta_id
 
@@ -104,14 +104,23 @@ def test_a_cell_trained_with_a_learned_theta_is_named_by_its_values():
     assert experiment_name({**learned, "seeds": [3, 4]}, seeds) == f"{name}_seeds3-4"
 
 
+#: Settings added after these runs were published: a record without them ran with their defaults
+#: (the paper's rect surrogate, the neuron kind's own parameters), which `from_record` reads in.
+LATER_SETTINGS = {"surrogate", "surrogate_width", "neuron_options"}
+
+
 def test_every_record_of_mdcsan_train_holds_its_full_settings():
     """Every setting of ``mdcsan train`` and every option of its actor, at the value it ran with
-    (Pop-DAN's ``pop_output`` above all: a record without it would train ReLU units today)."""
+    (Pop-DAN's ``pop_output`` above all: a record without it would train ReLU units today), the
+    options as a record is read (``recorded_options``: the surrogate's width under its earlier name,
+    the parameters of its neuron kind only)."""
     trained = [(f, r) for f, r in records(RESULTS) if r.get("actor") in ACTORS and "reconstructed" not in r]
     assert len(trained) > 50
     for folder, record in trained:
-        assert set(FIELDS) <= set(record), (folder, sorted(set(FIELDS) - set(record)))
-        assert set(default_options(record["actor"])) <= set(record["actor_options"]), folder
+        assert set(FIELDS) - LATER_SETTINGS <= set(record), (folder, sorted(set(FIELDS) - set(record)))
+        options = recorded_options(record["actor"], record["actor_options"])
+        neuron = options.get("neuron")  # and the parameters of its neuron kind
+        assert set(default_options(record["actor"], neuron)) - {"surrogate"} <= set(options), folder
         if record["actor"] == "pop-dan":
             assert record["pop_output"] == record["actor_options"]["pop_output"], folder
 

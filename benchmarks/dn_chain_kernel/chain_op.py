@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 import mdcsan.actors
-from mdcsan.neurons import NEURONS, run_layer_fast
+from mdcsan.neurons import SURROGATES, run_layer_fast
 
 SOURCE = Path(__file__).with_name("dn_chain.c")
 CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-std=c11", "-shared", "-fPIC")
@@ -100,11 +100,10 @@ class KernelChain(torch.autograd.Function):
 
 def kernel_layer(neuron, syn: Tensor, timesteps: int, constant: bool, recurrent: Tensor | None = None) -> Tensor:
     """`run_layer_fast` with fixed-theta DN layers (no intra-layer weights, float32 CPU) in the kernel."""
-    kind = NEURONS[neuron.kind]
-    if (not kind.second_order or kind.learnable_theta or recurrent is not None or syn.dtype != torch.float32
-            or syn.device.type != "cpu" or not built()):
+    if (neuron.kind != "dn" or type(neuron.surrogate) is not SURROGATES["rect"] or recurrent is not None
+            or syn.dtype != torch.float32 or syn.device.type != "cpu" or not built()):
         return run_layer_fast(neuron, syn, timesteps, constant, recurrent)
-    params = [neuron.current_decay, *neuron.theta, neuron.threshold, neuron.window]
+    params = [neuron.current_decay, *neuron.theta, neuron.threshold, neuron.surrogate.width]
     return KernelChain.apply(syn, constant, timesteps, [float(x) for x in params])
 
 

@@ -28,8 +28,9 @@ from .coding import (
     spike_trains,
     voltage_readout,
 )
-from .ensemble import EnsembleLinear, EnsembleMLP, normal_, seed_generators, uniform_
-from .neurons import NEURONS, THETA_STAR, LearnableDN, recurrent_input, run_layer_fast
+from .ensemble import EnsembleLinear, EnsembleMLP, count_ops, layer_sizes, normal_, seed_generators, uniform_
+from .errors import UserError
+from .neurons import NEURONS, LearnableDN, make_surrogate, neuron_kind, recurrent_input, run_layer_fast
 
 
 class Actor(nn.Module, abc.ABC):
@@ -88,6 +89,14 @@ class Actor(nn.Module, abc.ABC):
         return {}
 
     @abc.abstractmethod
+    def operations(self, rates: Mapping[str, float] | None = None) -> dict[str, float]:
+        """The operations of one action (one forward pass of one observation), by part
+        (docs/design.md, 'Energy accounting'): ``timesteps`` (1 for an MLP), ``encoder_mac``,
+        ``synaptic_ac``, ``synaptic_mac``, ``synaptic_mac_naive``, ``intra_ac``, ``decoder_ac``,
+        ``decoder_mac``, ``neuron_mac``, ``neuron_ac``. ``rates``: the firing rates a spiking actor's
+        counts come from (:func:`mdcsan.analysis.energy.actor_ops`)."""
+
+    @abc.abstractmethod
     def pre_action(self, obs: Tensor,
                    generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """The pre-tanh action ``[E, B, act_dim]`` for normalised observations ``[E, B, obs_dim]``,
@@ -111,6 +120,18 @@ class DAN(Actor):
         self.check_obs(obs)
         return self.mlp(obs), {}
 
+    def operations(self, rates=None):
+        return mlp_operations(self.mlp, encoder=0, decoder=0)
+
+
+def mlp_operations(mlp: EnsembleMLP, encoder: int, decoder: int) -> dict[str, float]:
+    """:meth:`Actor.operations` of an actor whose products are all analog: the MLP's layers, and
+    ``encoder`` and ``decoder`` multiply-accumulates around them."""
+    synaptic = count_ops(layer_sizes(mlp.layers), [None] * len(mlp.layers))
+    return {"timesteps": 1, "encoder_mac": float(encoder), "synaptic_ac": synaptic["ac"],
+            "synaptic_mac": synaptic["mac"], "synaptic_mac_naive": synaptic["mac_naive"], "intra_ac": 0.0,
+            "decoder_ac": 0.0, "decoder_mac": float(decoder), "neuron_mac": 0.0, "neuron_ac": 0.0}
+
 
 #: Readings of Pop-DAN's M x J output units, the layer the group decoder reads (docs/design.md,
 #: 'Pop-DAN's output units'): ``relu`` units (the default: the unit of every layer but the decoder,
@@ -121,12 +142,29 @@ POP_OUTPUTS: dict[str, Callable[[Tensor], Tensor]] = {"relu": torch.relu, "linea
 #: Options that records of an actor (config.json's ``actor_options``, policy files) written before
 #: the option existed do not hold, with the value those runs had: Pop-DAN's output units were linear.
 RECORDED_BEFORE: dict[str, dict[str, Any]] = {"pop-dan": {"pop_output": "linear"}}
+#: Options of the spiking actors that records hold under an earlier name: earlier name -> name.
+RENAMED_OPTIONS: dict[str, str] = {"window": "surrogate_width"}
+#: Neuron parameters that records of a spiking actor hold whatever their neuron, written when every
+#: spiking actor took every built-in neuron's parameters; the kind that does not declare one never
+#: used it, and reading the record drops it.
+EVERY_NEURONS_OPTIONS = ("current_decay", "voltage_decay", "theta")
 
 
 def recorded_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
-    """The options of actor ``name`` as a run recorded them (``options``), with the value of each
-    option the record predates filled in (:data:`RECORDED_BEFORE`)."""
-    return {**RECORDED_BEFORE.get(name, {}), **options}
+    """The options of actor ``name`` as a run recorded them (``options``), as :func:`make_actor`
+    takes them today: the value of each option the record predates filled in
+    (:data:`RECORDED_BEFORE`), options renamed since under their name (:data:`RENAMED_OPTIONS`),
+    and the parameters the record's neuron never had dropped (:data:`EVERY_NEURONS_OPTIONS`)."""
+    options = {**RECORDED_BEFORE.get(name, {}), **options}
+    cls = ACTORS.get(name)
+    if cls is None or not issubclass(cls, SpikingActor):
+        return options
+    options = {RENAMED_OPTIONS.get(k, k): v for k, v in options.items()}
+    try:
+        declared = neuron_kind(options.get("neuron", cls.defaults["neuron"])).params
+    except ValueError:  # make_actor says what is wrong with the record
+        return options
+    return {k: v for k, v in options.items() if k not in EVERY_NEURONS_OPTIONS or k in declared}
 
 
 class PopDAN(Actor):
@@ -157,6 +195,10 @@ class PopDAN(Actor):
     def pre_action(self, obs, generator=None):
         self.check_obs(obs)
         return self.decoder(self.output_units(self.mlp(self.encoder(obs)))), {}
+
+    def operations(self, rates=None):
+        return mlp_operations(self.mlp, encoder=self.obs_dim * self.encoder.pop_size,
+                              decoder=self.act_dim * self.decoder.group_size)
 
 
 #: ILC-SAN's intra-layer connections of the output populations and its ablations (docs/design.md,
@@ -261,12 +303,14 @@ class IntraLayer(nn.Module):
 #: coding with ``pop_size`` Gaussian receptive fields per observation dimension (Eq. 1), 2nd-order
 #: dynamic neurons with theta* (Eqs. 7-8), T = 5 timesteps, two hidden layers of 256, an output
 #: population of ``out_pop_size`` neurons per action dimension read by its firing rate, spikes at
-#: ``threshold`` with a pseudo-gradient window of ``window`` (Eq. 9). :class:`LIFSAN` and
-#: :class:`ILCSAN` override some (their ``defaults``).
+#: ``threshold`` with the rectangular pseudo-gradient (Eq. 9) of window ``surrogate_width`` (None:
+#: the surrogate's own default, :mod:`mdcsan.neurons.surrogates`). Besides these, a spiking actor
+#: takes its neuron kind's parameters (:attr:`~mdcsan.neurons.NeuronKind.params`).
+#: :class:`LIFSAN` and :class:`ILCSAN` override some (their ``defaults``).
 SPIKING_DEFAULTS: dict[str, Any] = {
     "coding": "pop", "neuron": "dn", "timesteps": 5, "pop_size": 10, "out_pop_size": 10,
-    "hidden_sizes": (256, 256), "threshold": 0.5, "window": 0.5, "current_decay": 0.5, "voltage_decay": 0.75,
-    "theta": THETA_STAR, "det_threshold": 1.0, "sigma_init": math.sqrt(0.15), "mu_range": (-3.0, 3.0),
+    "hidden_sizes": (256, 256), "threshold": 0.5, "surrogate": "rect", "surrogate_width": None,
+    "det_threshold": 1.0, "sigma_init": math.sqrt(0.15), "mu_range": (-3.0, 3.0),
     "connections": "none", "readout": "rate", "readout_decay": 1.0,
 }
 
@@ -297,29 +341,31 @@ class SpikingActor(Actor):
                  coding: str = defaults["coding"], neuron: str = defaults["neuron"],
                  timesteps: int = defaults["timesteps"], pop_size: int = defaults["pop_size"],
                  out_pop_size: int = defaults["out_pop_size"], hidden_sizes: Sequence[int] = defaults["hidden_sizes"],
-                 threshold: float = defaults["threshold"], window: float = defaults["window"],
-                 current_decay: float = defaults["current_decay"], voltage_decay: float = defaults["voltage_decay"],
-                 theta: Sequence[float] = defaults["theta"], det_threshold: float = defaults["det_threshold"],
-                 sigma_init: float = defaults["sigma_init"], mu_range: Sequence[float] = defaults["mu_range"],
-                 connections: str = defaults["connections"], readout: str = defaults["readout"],
-                 readout_decay: float = defaults["readout_decay"]) -> None:
+                 threshold: float = defaults["threshold"], surrogate: str = defaults["surrogate"],
+                 surrogate_width: float | None = defaults["surrogate_width"],
+                 det_threshold: float = defaults["det_threshold"], sigma_init: float = defaults["sigma_init"],
+                 mu_range: Sequence[float] = defaults["mu_range"], connections: str = defaults["connections"],
+                 readout: str = defaults["readout"], readout_decay: float = defaults["readout_decay"],
+                 **neuron_options: Any) -> None:
         check_coding(coding)
         check_readout(readout)
         if connections not in CONNECTIONS:
             raise ValueError(f"unknown connections {connections!r}; allowed: {', '.join(CONNECTIONS)}")
-        if neuron not in NEURONS:
-            raise ValueError(f"unknown neuron {neuron!r}; allowed: {', '.join(NEURONS)}")
+        kind = neuron_kind(neuron)
+        params = kind.resolve(neuron_options)
+        spikes = make_surrogate(surrogate, surrogate_width)
         if timesteps < 1:
             raise ValueError(f"timesteps must be at least 1, got {timesteps}")
         super().__init__(obs_dim, act_dim, act_limit, seeds, {
             "coding": coding, "neuron": neuron, "timesteps": timesteps, "pop_size": pop_size,
             "out_pop_size": out_pop_size, "hidden_sizes": list(hidden_sizes), "threshold": threshold,
-            "window": window, "current_decay": current_decay, "voltage_decay": voltage_decay,
-            "theta": [float(t) for t in theta], "det_threshold": det_threshold, "sigma_init": sigma_init,
-            "mu_range": list(mu_range), "connections": connections, "readout": readout,
-            "readout_decay": readout_decay})
+            "surrogate": surrogate, "surrogate_width": spikes.width,
+            **{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()},
+            "det_threshold": det_threshold, "sigma_init": sigma_init, "mu_range": list(mu_range),
+            "connections": connections, "readout": readout, "readout_decay": readout_decay})
         self.coding, self.timesteps, self.det_threshold = coding, timesteps, det_threshold
         self.readout, self.readout_decay = readout, float(readout_decay)
+        self.kind = kind
         gens = seed_generators(self.seeds, "actor")
         if coding == "poi":
             self.encoder = None
@@ -330,12 +376,7 @@ class SpikingActor(Actor):
         sizes = [in_size, *hidden_sizes, act_dim * out_pop_size]
         self.layers = nn.ModuleList(EnsembleLinear(a, b, gens) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
         self.decoder = GroupDecoder(act_dim, out_pop_size, gens)
-        kind = NEURONS[neuron]
-        self.neurons = nn.ModuleList(
-            kind.build(size=n, generators=gens, threshold=threshold, window=window, current_decay=current_decay,
-                       voltage_decay=voltage_decay, theta=tuple(theta))
-            for n in sizes[1:]
-        )
+        self.neurons = nn.ModuleList(kind.build(n, gens, threshold, spikes, params) for n in sizes[1:])
         self.layer_names = [f"hidden{i + 1}" for i in range(len(hidden_sizes))] + ["output"]
         # drawn after every other parameter, so an actor without connections keeps its draws
         self.intra = None if connections == "none" else IntraLayer(connections, act_dim, out_pop_size, gens)
@@ -383,7 +424,7 @@ class SpikingActor(Actor):
             if i + 1 == len(self.neurons) and self.intra is not None:
                 # J_t = W O_{t-1} + beta: beta joins the input of every step, W acts in the chain
                 syn, recurrent = self.intra.add_bias(syn, constant), self.intra.matrix()
-            spikes = run_layer_fast(neuron, syn, t, constant, recurrent)
+            spikes = run_layer_fast(neuron, syn, t, constant, recurrent)  # type: ignore[arg-type]  # a NeuronLayer
             stats[self.layer_names[i]] = spikes.detach().mean(dim=(1, 3))
             if i + 1 < len(self.layers):
                 syn = self.layers[i + 1](spikes.reshape(e, t * b, -1)).view(e, t, b, -1)
@@ -391,6 +432,58 @@ class SpikingActor(Actor):
         if recurrent is not None and t > 1:
             stats["output_fed_back"] = spikes[:, :-1].detach().mean(dim=(1, 3))
         return self.decode(spikes), stats
+
+    def operations(self, rates: Mapping[str, float] | None = None) -> dict[str, float]:
+        """:meth:`Actor.operations` from ``rates``, each layer's firing rate (spikes per neuron and
+        timestep) whose spikes feed a dense layer: ``"input"`` (spiking codings, not ``pop``) and
+        every hidden layer (``"hidden1"``, ``"hidden2"``); with a voltage readout also ``"output"``,
+        with intra-layer weights (and T > 1) ``"output_fed_back"``; other entries are ignored. A
+        layer of n neurons at rate r emits ``r * n * T`` spikes per action. The neurons' updates
+        are the neuron kind's :attr:`~mdcsan.neurons.NeuronKind.ops` for each spiking neuron and
+        step.
+
+        Raises:
+            UserError: a rate is missing or outside [0, 1].
+        """
+        t = self.timesteps
+        sizes = layer_sizes(self.layers)
+        presynaptic = ["input", *self.layer_names[:-1]]
+        analog = {"input"} if self.coding == "pop" else set()
+        rates = dict(rates or {})
+        needed = [name for name in presynaptic if name not in analog]
+        voltage = self.readout != "rate"
+        fed_back = self.feeds_back and t > 1
+        needed += ["output"] * voltage + ["output_fed_back"] * fed_back
+        missing = [name for name in needed if name not in rates]
+        if missing:
+            raise UserError(f"{self.name} with the {self.coding!r} coding"
+                            f"{' and a voltage readout' if voltage else ''}"
+                            f"{' and intra-layer weights' if fed_back else ''} needs the firing rates of "
+                            f"{', '.join(missing)}; give a rate for each of {', '.join(needed)}")
+        for name in needed:
+            rate = float(rates[name])
+            if not 0.0 <= rate <= 1.0:
+                raise UserError(f"firing rate of {name} must lie in [0, 1] (spikes per neuron and "
+                                f"timestep), got {rate}")
+        spikes = [None if name in analog else float(rates[name]) * n_in * t
+                  for name, (n_in, _) in zip(presynaptic, sizes, strict=True)]
+        synaptic = count_ops(sizes, spikes, t)
+        n_out = self.act_dim * self.decoder.group_size
+        intra_ac = decoder_ac = 0.0
+        if fed_back:  # spikes of steps 1..T-1 to fan_out neurons of their population each
+            intra_ac = (float(rates["output_fed_back"]) * n_out * (t - 1)
+                        * self.intra.fan_out)  # type: ignore[union-attr]  # fed_back: intra is set
+        if voltage:  # one accumulate into its integrator neuron per output spike
+            decoder_ac, decoder = float(rates["output"]) * n_out * t, 0
+        else:
+            decoder = n_out
+        updates = sum(n for _, n in sizes) * t  # every spiking neuron at every step
+        return {"timesteps": t, "encoder_mac": float(self.obs_dim if self.encoder is None
+                                                     else self.obs_dim * self.encoder.pop_size),
+                "synaptic_ac": synaptic["ac"], "synaptic_mac": synaptic["mac"],
+                "synaptic_mac_naive": synaptic["mac_naive"], "intra_ac": intra_ac, "decoder_ac": decoder_ac,
+                "decoder_mac": float(decoder), "neuron_mac": float(self.kind.ops.mac * updates),
+                "neuron_ac": float(self.kind.ops.ac * updates)}
 
     def decode(self, spikes: Tensor) -> Tensor:
         """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``:
@@ -492,15 +585,32 @@ ACTORS: dict[str, type[Actor]] = {"dan": DAN, "pop-dan": PopDAN, "mdc-san": MDCS
 
 def actor_options(name: str) -> set[str]:
     """The option names ``make_actor(name, ...)`` accepts (those of its :attr:`Actor.defaults`;
-    for a spiking actor, those of :data:`SPIKING_DEFAULTS`)."""
-    return set(ACTORS[name].defaults)
+    for a spiking actor, those of :data:`SPIKING_DEFAULTS` and the parameters of every registered
+    neuron kind, each taken with the kind that declares it)."""
+    names = set(ACTORS[name].defaults)
+    if issubclass(ACTORS[name], SpikingActor):
+        names.update(p for kind in NEURONS.values() for p in kind.params)
+    return names
 
 
-def default_options(name: str) -> dict[str, Any]:
-    """The options an actor ``name`` is built with when ``make_actor`` is given none, e.g.
-    ``{"coding": "pop", "neuron": "dn", ...}`` for ``mdc-san``; ``{"hidden_sizes": (256, 256)}``
-    for ``dan``. A new dict (:attr:`Actor.defaults` of its class)."""
-    return dict(ACTORS[name].defaults)
+def default_options(name: str, neuron: str | None = None, surrogate: str | None = None) -> dict[str, Any]:
+    """The options an actor ``name`` is built with when ``make_actor`` is given none (a new dict),
+    e.g. ``{"hidden_sizes": (256, 256)}`` for ``dan``. For a spiking actor, with its neuron kind
+    (or ``neuron``) and surrogate (or ``surrogate``): its :attr:`Actor.defaults` with the kind's
+    parameters at their defaults and the surrogate's width, e.g. ``{"coding": "pop", "neuron":
+    "dn", ..., "surrogate_width": 0.5, "current_decay": 0.5, "theta": (-0.172, ...)}`` for
+    ``mdc-san``.
+
+    Raises:
+        ValueError: an unknown neuron kind or surrogate.
+    """
+    options = dict(ACTORS[name].defaults)
+    if not issubclass(ACTORS[name], SpikingActor):
+        return options
+    options["neuron"] = neuron or options["neuron"]
+    options["surrogate"] = surrogate or options["surrogate"]
+    options["surrogate_width"] = make_surrogate(options["surrogate"], options["surrogate_width"]).width
+    return {**options, **neuron_kind(options["neuron"]).defaults()}
 
 
 def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, seeds: Sequence[int] = (0,),
@@ -509,15 +619,19 @@ def make_actor(name: str, obs_dim: int, act_dim: int, act_limit: float = 1.0, se
 
     Member k of an E-seed actor has exactly the initial parameters of a one-seed actor built with
     ``seeds=(seeds[k],)``. ``options`` are the actor's constructor arguments (for spiking actors:
-    ``coding``, ``neuron``, ``timesteps``, ``pop_size``, ``out_pop_size``, ``hidden_sizes``,
-    ``threshold``, ``window``, ``current_decay``, ``voltage_decay``, ``theta``, ``det_threshold``,
-    ``connections``, ``readout``, ``readout_decay``).
+    ``coding``, ``neuron`` (a registered kind, or ``MODULE:ATTR``:
+    :func:`~mdcsan.neurons.neuron_kind`), ``timesteps``, ``pop_size``, ``out_pop_size``,
+    ``hidden_sizes``, ``threshold``, ``surrogate``, ``surrogate_width``, ``det_threshold``,
+    ``connections``, ``readout``, ``readout_decay``, and the neuron kind's parameters, e.g.
+    ``current_decay`` and ``voltage_decay`` for ``lif``, ``theta`` for ``dn``).
     """
     if name not in ACTORS:
         raise ValueError(f"unknown actor {name!r}; allowed: {', '.join(ACTORS)}")
     if len(seeds) == 0:
         raise ValueError("seeds must name at least one seed")
     cls = ACTORS[name]
+    if issubclass(cls, SpikingActor):  # a MODULE:ATTR kind's parameters are known once it is imported
+        neuron_kind(options.get("neuron", cls.defaults["neuron"]))
     allowed = actor_options(name)
     unknown = set(options) - allowed
     if unknown:

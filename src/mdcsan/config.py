@@ -29,7 +29,7 @@ from .actors import ACTORS, CONNECTIONS, POP_OUTPUTS, RECORDED_BEFORE, SpikingAc
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import MIN_BF16_SPEEDUP, Bf16Speed, bf16_speed, cpu_cores
-from .neurons import NEURON_KINDS
+from .neurons import NEURONS, SURROGATES, neuron_kind
 from .replay import OBS_NORMS
 from .td3 import PRECISIONS
 
@@ -41,7 +41,9 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
 LONG_RUN_STEPS = 100_000
 #: Settings passed to the actor as they are (``make_actor``'s options) when given; None is the actor's default.
-ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout", "pop_output")
+#: (``neuron_options`` gives the neuron kind's parameters, each an option of its own.)
+ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "surrogate", "surrogate_width", "det_threshold", "connections",
+                       "readout", "pop_output")
 #: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
 #: and a wish left to the machine matches any recorded choice.
 MACHINE_SETTINGS = ("precision", "workers")
@@ -59,13 +61,58 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
 #: What a preset sets for spiking actors only.
 SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.999}}
 #: Settings that only spiking actors take.
-SPIKING_SETTINGS = ("coding", "neuron", "timesteps", "dn_theta", "det_threshold", "connections", "readout")
+SPIKING_SETTINGS = ("coding", "neuron", "neuron_options", "timesteps", "surrogate", "surrogate_width", "dn_theta",
+                    "det_threshold", "connections", "readout")
 
 
 def flag(help: str, **argparse_options: Any) -> dict[str, Any]:
     """A field's metadata: the help text of its flag (``(default X)`` is added for a field whose
     default is not None) and further :meth:`argparse.ArgumentParser.add_argument` options."""
     return {"help": help, "argparse": argparse_options}
+
+
+def parse_value(text: str) -> Any:
+    """A value as a command line gives it (``NAME=VALUE``'s VALUE): an int, a float, a list of
+    them for ``a,b,c``, else the text."""
+    def one(item: str) -> Any:
+        for kind in (int, float):
+            try:
+                return kind(item)
+            except ValueError:
+                pass
+        return item
+
+    return [one(item) for item in text.split(",")] if "," in text else one(text)
+
+
+class NameValues(argparse.Action):
+    """An argparse action collecting ``NAME=VALUE`` items (:func:`parse_value`) into a dict, the
+    flag repeated or not."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        items = dict(getattr(namespace, self.dest, None) or {})
+        for item in values:
+            name, sep, value = item.partition("=")
+            if not sep or not name:
+                parser.error(f"{option_string} takes NAME=VALUE items, got {item!r}")
+            items[name] = parse_value(value)
+        setattr(namespace, self.dest, items)
+
+
+def neuron_options_help() -> str:
+    """The help of ``--neuron-options``, from the parameters the registered neuron kinds declare
+    (a parameter that several kinds declare alike listed once, with their names)."""
+    def shown(default: Any) -> str:
+        return ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
+
+    taken: dict[tuple[str, str, str], list[str]] = {}
+    for kind in NEURONS.values():
+        for name, p in kind.params.items():
+            taken.setdefault((name, p.help, shown(p.default)), []).append(kind.name)
+    entries = "; ".join(f"{name} ({', '.join(kinds)}): {text}, default {default}"
+                        for (name, text, default), kinds in taken.items())
+    return f"parameters of a spiking actor's neuron kind, NAME=VALUE (a tuple as a,b,c), each at its default: {entries}"
 
 
 @dataclass
@@ -104,11 +151,22 @@ class TrainConfig:
     coding: str | None = field(default=None, metadata=flag(
         f"input coding of a spiking actor: {', '.join(CODINGS)} (default: the actor's)", choices=list(CODINGS)))
     neuron: str | None = field(default=None, metadata=flag(
-        f"neuron of a spiking actor: {', '.join(NEURON_KINDS)} (default: the actor's)", choices=list(NEURON_KINDS)))
+        f"neuron kind of a spiking actor: {', '.join(NEURONS)}, or MODULE:ATTR, a NeuronKind of your own (default: "
+        "the actor's)", metavar="KIND"))
+    neuron_options: dict[str, Any] = field(default_factory=dict, metadata=flag(
+        neuron_options_help(), nargs="+", metavar="NAME=VALUE", action=NameValues))
+    surrogate: str | None = field(default=None, metadata=flag(
+        "surrogate gradient of a spiking actor's spikes: " + ", ".join(
+            f"{n} ({s.width_help} {s.default_width:g})" for n, s in SURROGATES.items())
+        + " (default: rect, the paper's Eq. 9)", choices=list(SURROGATES)))
+    surrogate_width: float | None = field(default=None, metadata=flag(
+        "the surrogate's width: rect's window, sigmoid's and atan's slope alpha (default: the surrogate's)",
+        metavar="W"))
     timesteps: int | None = field(default=None, metadata=flag("spike timesteps T of a spiking actor (default 5)",
                                                               metavar="T"))
     dn_theta: str | None = field(default=None, metadata=flag(
-        "theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*", metavar="FILE"))
+        "theta.json from `mdcsan prelearn`: DN parameters to use instead of theta* (neurons with a theta: dn)",
+        metavar="FILE"))
     det_threshold: float | None = field(default=None, metadata=flag(
         "threshold of the pop-det coding's pseudo-neurons (default 1.0, ilc-san 0.999; PopSAN: 0.999)", metavar="X"))
     connections: str | None = field(default=None, metadata=flag(
@@ -182,7 +240,7 @@ class TrainConfig:
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the setting as the caller gives it (:func:`spell`) and
         what to do, for settings that cannot run, or whose run would learn or report nothing."""
-        for name in ("actor", "obs_norm", "protocol", "coding", "neuron", "connections", "readout", "pop_output",
+        for name in ("actor", "obs_norm", "protocol", "coding", "surrogate", "connections", "readout", "pop_output",
                      "precision"):
             choices = FIELDS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
@@ -190,7 +248,7 @@ class TrainConfig:
                                 f"choose one of: {', '.join(choices)}")
         for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
                      "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
-                     "critic_lr", "timesteps", "workers"):
+                     "critic_lr", "timesteps", "workers", "surrogate_width"):
             if getattr(self, name) is not None and getattr(self, name) <= 0:
                 raise UserError(f"{spell(name)} must be a positive number, got {getattr(self, name)}")
         for name in ("start_steps", "update_start", "expl_noise", "policy_noise", "noise_clip"):
@@ -214,12 +272,29 @@ class TrainConfig:
         except RuntimeError:
             raise UserError(f"{spell('device')} {self.device!r} is not a device PyTorch knows; use cpu or "
                             "cuda") from None
-        if not issubclass(ACTORS[self.actor], SpikingActor) and any(getattr(self, k) is not None
-                                                                  for k in SPIKING_SETTINGS):
+        spiking = issubclass(ACTORS[self.actor], SpikingActor)
+        if not spiking and any(getattr(self, k) not in (None, {}) for k in SPIKING_SETTINGS):
             raise UserError(f"{', '.join(spell(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
                             f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
         if self.pop_output is not None and self.actor != "pop-dan":
             raise UserError(f"{spell('pop_output')} applies to pop-dan, not to {self.actor}")
+        if spiking:
+            self.validate_neuron()
+
+    def validate_neuron(self) -> None:
+        """Raise :class:`UserError` for a spiking actor's neuron kind that cannot be found, for
+        parameters (``neuron_options``) it does not take or refuses, and for a theta given twice."""
+        name = self.neuron or default_options(self.actor)["neuron"]
+        try:
+            kind = neuron_kind(name)
+        except ValueError as err:
+            raise UserError(f"{spell('neuron')}: {err}") from None
+        try:
+            kind.resolve(self.neuron_options)
+        except ValueError as err:
+            raise UserError(f"{spell('neuron_options')}: {err}") from None
+        if "theta" in self.neuron_options and self.dn_theta is not None:
+            raise UserError(f"{spell('dn_theta')} and theta in {spell('neuron_options')} both give theta: give one")
 
     def too_short(self) -> list[str]:
         """What makes ``total_steps`` too short for the other settings, each in a sentence that
@@ -252,7 +327,9 @@ class TrainConfig:
         for name in ACTOR_OPTION_FIELDS:
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
-        if self.dn_theta is not None:
+        opts.update(self.neuron_options)
+        kind = self.neuron or default_options(self.actor).get("neuron")
+        if self.dn_theta is not None and kind is not None and "theta" in neuron_kind(kind).params:
             from .analysis.clustering import load_theta
 
             opts["theta"] = list(load_theta(Path(self.dn_theta)))
@@ -344,12 +421,19 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
 
 def _as_typed(value: Any) -> str:
     """A default as a user types or reads it on the command line: ``0 1 2`` for a list, ``on`` or
-    ``off`` for a switch."""
+    ``off`` for a switch, ``a=1 b=0.5,2`` for a dict."""
+    return " ".join(_typed_items(value))
+
+
+def _typed_items(value: Any) -> list[str]:
+    """:func:`_as_typed`'s words: one per list item or dict entry (a list in an entry as ``a,b``)."""
     if isinstance(value, bool):
-        return "on" if value else "off"
+        return ["on" if value else "off"]
     if isinstance(value, list | tuple):
-        return " ".join(str(v) for v in value)
-    return str(value)
+        return [str(v) for v in value]
+    if isinstance(value, dict):
+        return [f"{k}={','.join(map(str, v)) if isinstance(v, list | tuple) else v}" for k, v in value.items()]
+    return [str(value)]
 
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
@@ -397,13 +481,23 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
     """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
     :data:`RESUMABLE_CHANGES`; a :data:`MACHINE_SETTINGS` that ``new`` leaves to the machine
     matches whatever ``stored`` chose; an actor option left unset, None, is the actor's default, so
-    ``--coding pop`` matches an mdc-san run that gave no coding)."""
+    ``--coding pop`` matches an mdc-san run that gave no coding, and a setting both leave unset
+    matches; the neuron kind's parameters compare at their values, given or defaults)."""
     def value(cfg: TrainConfig, name: str) -> Any:
         given = getattr(cfg, name)
-        return default_options(cfg.actor).get(name) if given is None and name in ACTOR_OPTION_FIELDS else given
+        spiking = issubclass(ACTORS[cfg.actor], SpikingActor)
+        if name == "neuron_options" and spiking:  # the kind's parameters, given or at their defaults
+            try:
+                return neuron_kind(cfg.neuron or default_options(cfg.actor)["neuron"]).resolve(given)
+            except ValueError:  # validate() says what is wrong
+                return given
+        if given is None and name in ACTOR_OPTION_FIELDS:
+            return default_options(cfg.actor, cfg.neuron, cfg.surrogate if spiking else None).get(name)
+        return given
 
     return [k for k in FIELDS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
-            and not (k in MACHINE_SETTINGS and getattr(new, k) is None)]
+            and not (k in MACHINE_SETTINGS and getattr(new, k) is None)
+            and not (getattr(stored, k) is None and getattr(new, k) is None)]
 
 
 def machine_settings(cfg: TrainConfig, cores: int | None = None,
@@ -499,8 +593,8 @@ def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[st
         flag = flag_name(name)
         if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
             flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
-        elif isinstance(value, list):
-            flags += [flag, *map(str, value)]
+        elif isinstance(value, list | dict):
+            flags += [flag, *_typed_items(value)]
         else:
             flags += [flag, str(value)]
     return flags

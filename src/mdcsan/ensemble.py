@@ -1,13 +1,15 @@
 """The seed dimension (docs/design.md, 'The seed axis'): layers whose every tensor carries a leading seed axis E.
 
 Member k of an E-member layer is initialised from seed k's own generator, so it holds exactly the
-parameters a one-member layer built from the same generator state holds.
+parameters a one-member layer built from the same generator state holds. :func:`count_ops` counts
+the synaptic operations of a stack of such layers, for the energy estimate.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -119,3 +121,37 @@ class EnsembleMLP(nn.Module):
             if i < len(self.layers) - 1:
                 x = relu(x)
         return x
+
+
+def count_ops(layer_sizes: Sequence[tuple[int, int]], input_spikes: Sequence[float | None],
+              timesteps: int = 1) -> dict[str, float]:
+    """Synaptic operations of a stack of dense layers over one forward pass of ``timesteps`` steps
+    (docs/design.md, 'Energy accounting').
+
+    ``layer_sizes[l] = (in_l, out_l)``. ``input_spikes[l]`` is the number of spikes layer l
+    receives over the whole pass (summed over its ``in_l`` inputs and the T steps), or ``None``
+    where layer l's input is analog and the same at every step (computed once).
+
+    Returns ``{"ac": sum of spikes_l * out_l over spike-fed layers, "mac": sum of in_l * out_l over
+    analog layers, "mac_naive": timesteps * mac}``.
+    """
+    if len(layer_sizes) != len(input_spikes):
+        raise ValueError(f"one input spike count per layer: {len(layer_sizes)} layers, "
+                         f"{len(input_spikes)} counts")
+    if timesteps < 1:
+        raise ValueError(f"timesteps must be at least 1, got {timesteps}")
+    ac = mac = 0.0
+    for (n_in, n_out), spikes in zip(layer_sizes, input_spikes, strict=True):
+        if spikes is None:
+            mac += n_in * n_out
+        else:
+            if not 0 <= spikes <= n_in * timesteps:
+                raise ValueError(f"a layer with {n_in} inputs receives between 0 and {n_in * timesteps} "
+                                 f"spikes in {timesteps} steps, got {spikes}")
+            ac += spikes * n_out
+    return {"ac": ac, "mac": mac, "mac_naive": timesteps * mac}
+
+
+def layer_sizes(layers: Iterable[Any]) -> list[tuple[int, int]]:
+    """``(in_features, out_features)`` of each layer."""
+    return [(layer.in_features, layer.out_features) for layer in layers]

@@ -63,7 +63,8 @@ What goes on the chip and what stays on the host (one seed's policy, E = 1):
     ``mean``: their mean; ``signed-max``: the ``u_t`` of largest ``|u_t|``, the first such t, sign
     kept), a choice over the window that no NIR node makes, then ``act_limit * tanh`` and the bounds.
 
-Parameter mapping (:func:`lif_to_cubalif`). mdcsan's LIF (:func:`mdcsan.neurons.lif_step`) is the
+Parameter mapping (each neuron kind's :attr:`~mdcsan.neurons.NeuronKind.nir`; for LIF
+:func:`~mdcsan.neurons.lif.lif_to_cubalif`). mdcsan's LIF (:func:`mdcsan.neurons.lif_step`) is the
 discrete update ``C = d_c C + x; V = d_v V (1 - O) + C; O = V > V_th`` from zero state. NIR's CubaLIF
 is continuous: ``tau_syn dI/dt = -I + w_in S``, ``tau_mem dv/dt = (v_leak - v) + r I``, spike when
 ``v > v_threshold``, then ``v = v_reset``. Its forward-Euler step at time step ``dt``, the current
@@ -96,8 +97,8 @@ a reference interpreter of NIR's continuous equations at forward Euler, written 
 without mdcsan's actor code, and their spiking part (the cycle included) by snnTorch's neurons
 wired by nirtorch's interpreter without that rewrite.
 
-The 2nd-order dynamic neuron (DN) of MDC-SAN cannot be exported: its ``V^2`` term has no NIR
-primitive (:func:`check_exportable`).
+A kind without a NIR mapping cannot be exported, and its kind says why (:func:`check_exportable`):
+the 2nd-order dynamic neuron (DN) of MDC-SAN, whose ``V^2`` term has no NIR primitive.
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ from .actors import CONNECTIONS, Actor, SpikingActor
 from .coding import poisson_probability, spike_trains, voltage_readout
 from .envs import to_bounds
 from .errors import UserError
-from .neurons import LIF, run_layer_fast
+from .neurons import NEURONS, run_layer_fast
 from .runs import Policy, atomic_write, load_policy, policy_path
 
 if TYPE_CHECKING:  # nir is an optional dependency: pip install "mdcsan[nir]"
@@ -139,14 +140,6 @@ DESCRIPTION = (
     "make the T input vectors with the coding, then {decode}, act_limit * tanh, affine map onto the action "
     "bounds.")
 
-#: The spiking actors whose forward pass is SpikingActor's own (encoder, a chain of layers, the
-#: intra-layer term of the output layer, the readout); a subclass that changes it is refused.
-EXPORTABLE_ACTORS = ("lif-san", "mdc-san", "ilc-san")
-
-_PROBLEM_DN = ("its neurons are 2nd-order dynamic neurons (DN), whose V^2 term has no NIR primitive; only actors "
-               "with LIF neurons can be exported (lif-san, or a spiking actor trained with --neuron lif)")
-
-
 def _import_nir():
     try:
         import nir
@@ -162,10 +155,12 @@ def check_dt(dt: float) -> None:
 
 
 def check_exportable(actor: Actor, source: str = "this actor") -> SpikingActor:
-    """``actor`` if NIR can express it: a spiking actor (:data:`EXPORTABLE_ACTORS`, with any
-    intra-layer connections and readout) whose every layer is :class:`~mdcsan.neurons.LIF` with
-    decays in [0, 1), and, with a voltage readout, a ``readout_decay`` in [0, 1]. ``source`` names
-    it in the error.
+    """``actor`` if NIR can express it: a spiking actor whose forward pass is
+    :class:`~mdcsan.actors.SpikingActor`'s own (encoder, a chain of layers, the intra-layer term
+    of the output layer, the readout), whose neuron kind has a NIR mapping
+    (:attr:`~mdcsan.neurons.NeuronKind.nir`) that takes its parameters (a LIF's decays in [0, 1)),
+    and, with a voltage readout, whose ``readout_decay`` lies in [0, 1]. ``source`` names it in the
+    error.
 
     Raises:
         UserError: one line saying what cannot be exported and what can instead.
@@ -173,50 +168,25 @@ def check_exportable(actor: Actor, source: str = "this actor") -> SpikingActor:
     if not isinstance(actor, SpikingActor):
         raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: it is not a spiking network; NIR export "
                         "needs a spiking actor with LIF neurons (lif-san)")
-    if actor.name not in EXPORTABLE_ACTORS:
+    if any(getattr(type(actor), m) is not getattr(SpikingActor, m) for m in ("pre_action", "decode")):
         raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: its network is more than the chain of "
                         "Affine + LIF layers, intra-layer term and readout that the export covers; export a lif-san "
                         "or ilc-san actor")
-    kinds = {getattr(n, "kind", type(n).__name__) for n in actor.neurons}
-    if kinds & {"dn", "dn-learnable"}:
-        raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: {_PROBLEM_DN}")
-    if not all(type(n) is LIF for n in actor.neurons):
-        raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: its neurons ({', '.join(sorted(kinds))}) "
-                        "are not mdcsan's LIF, the only neuron mapped to a NIR primitive (CubaLIF); export a lif-san "
-                        "actor")
+    kind = actor.kind
+    if kind.nir is None:
+        exported = [k.name for k in NEURONS.values() if k.nir is not None]
+        raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: {kind.nir_reason}; export a spiking "
+                        f"actor whose neurons NIR expresses, {', '.join(exported)} (lif-san, or --neuron "
+                        f"{exported[0]})")
     for n in actor.neurons:
-        for name in ("current_decay", "voltage_decay"):
-            d = float(getattr(n, name))
-            if not 0.0 <= d < 1.0:
-                raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: its LIF {name} is {d}, but "
-                                "NIR's CubaLIF needs a decay in [0, 1) (a finite time constant)")
+        problem = kind.nir.problem(n)
+        if problem:
+            raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: {problem}")
     if actor.readout != "rate" and not 0.0 <= actor.readout_decay <= 1.0:
         raise UserError(f"{source} ({actor.name}) cannot be exported to NIR: its readout_decay is "
                         f"{actor.readout_decay}, but NIR's integrators need a decay in [0, 1] (I for 1, LI with a "
                         "finite positive time constant below 1)")
     return actor
-
-
-def lif_to_cubalif(neuron: LIF, size: int, dt: float = DEFAULT_DT) -> nir.CubaLIF:
-    """The ``nir.CubaLIF`` of ``size`` neurons whose forward-Euler step at ``dt`` seconds is
-    ``neuron``'s discrete update (module docstring): every parameter an array ``[size]`` (float64)."""
-    nir = _import_nir()
-    dc, dv = float(neuron.current_decay), float(neuron.voltage_decay)
-    tau_syn, tau_mem = dt / (1.0 - dc), dt / (1.0 - dv)
-
-    def full(x: float) -> np.ndarray:
-        return np.full(size, x, dtype=np.float64)
-
-    return nir.CubaLIF(tau_syn=full(tau_syn), tau_mem=full(tau_mem), r=full(tau_mem / dt), v_leak=full(0.0),
-                       v_threshold=full(float(neuron.threshold)), v_reset=full(0.0), w_in=full(tau_syn / dt))
-
-
-def cubalif_decays(node: nir.CubaLIF, dt: float = DEFAULT_DT) -> dict[str, np.ndarray]:
-    """The inverse of :func:`lif_to_cubalif`: the discrete ``current_decay``, ``voltage_decay`` and
-    the input and membrane gains ``(dt/tau_syn) w_in`` and ``(dt/tau_mem) r`` (1 for an mdcsan
-    export), each ``[n]``, of a CubaLIF node stepped by forward Euler at ``dt``."""
-    return {"current_decay": 1.0 - dt / node.tau_syn, "voltage_decay": 1.0 - dt / node.tau_mem,
-            "input_gain": dt / node.tau_syn * node.w_in, "membrane_gain": dt / node.tau_mem * node.r}
 
 
 def _as_array(x: Any, dtype=np.float32) -> np.ndarray:
@@ -307,14 +277,21 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
     edges: list[tuple[str, str]] = []
     prev = "input"
     recurrent, beta = intra_layer_terms(actor)
+    mapping = actor.kind.nir
+    assert mapping is not None  # check_exportable
     for i, (layer, neuron) in enumerate(zip(actor.layers, actor.neurons, strict=True)):
         tag = "out" if i == n_layers - 1 else str(i + 1)
         w = _as_array(layer.weight[0]).T.copy()  # type: ignore[index]  # [in, out] -> NIR's [out, in]
         b = _as_array(layer.bias[0, 0])  # type: ignore[index]  # nn.Module attribute
         if tag == "out" and beta is not None:
             b = b + beta  # J_t's beta, at every step t = 1..T (docs/design.md, 'ILC-SAN: intra-layer connections')
+        node, gain = mapping.node(neuron, layer.out_features, dt)  # type: ignore[arg-type]  # an int
+        if gain != 1.0:  # the node takes its input scaled: the edges into it carry the scale
+            w, b = (gain * w).astype(np.float32), (gain * b).astype(np.float32)
+            if tag == "out" and recurrent is not None:
+                recurrent = (gain * recurrent).astype(np.float32)
         nodes[f"fc_{tag}"] = nir.Affine(weight=w, bias=b)
-        nodes[f"lif_{tag}"] = lif_to_cubalif(neuron, layer.out_features, dt)  # type: ignore[arg-type]  # LIF, int
+        nodes[f"lif_{tag}"] = node
         edges += [(prev, f"fc_{tag}"), (f"fc_{tag}", f"lif_{tag}")]
         prev = f"lif_{tag}"
     if recurrent is not None:  # J_t's W O_{t-1}: a cycle, simulated with the previous step's spikes
@@ -331,7 +308,6 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
     nodes["output"] = nir.Output(output_type={"output": np.array([out_size])})
     edges.append((prev, "output"))
 
-    first: LIF = actor.neurons[0]  # type: ignore[assignment]  # check_exportable: LIF neurons
     if actor.encoder is None:
         encoder: dict[str, Any] = {"kind": "poisson-probability", "clip": 3.0,
                                    "formula": "a = clamp((s + clip) / (2 clip), 0, 1)"}
@@ -352,10 +328,7 @@ def to_nir(policy: Policy, dt: float = DEFAULT_DT, source: str = "this policy", 
         "description": _description(actor),
         "dt": float(dt),
         "timesteps": int(actor.timesteps),
-        "neuron": {"model": "lif", "current_decay": float(first.current_decay),
-                   "voltage_decay": float(first.voltage_decay), "threshold": float(first.threshold),
-                   "update": "C = current_decay C + x; V = voltage_decay V (1 - O) + C; O = V > threshold; "
-                             "zero state at t = 1"},
+        "neuron": mapping.metadata(list(actor.neurons)),
         "connections": {"kind": kind, "recurrent_edge": "rec_out" if recurrent is not None else "",
                         "bias_in_fc_out": "yes" if beta is not None else "no",
                         "formula": _connections_formula(recurrent is not None, beta is not None)},
@@ -602,7 +575,7 @@ def reference_spikes(actor: SpikingActor, obs: Tensor, generator: torch.Generato
             recurrent = None
             if i + 1 == len(actor.neurons) and actor.intra is not None:  # J_t = W O_{t-1} + beta
                 syn, recurrent = actor.intra.add_bias(syn, constant), actor.intra.matrix()
-            spikes = run_layer_fast(neuron, syn, t, constant, recurrent)
+            spikes = run_layer_fast(neuron, syn, t, constant, recurrent)  # type: ignore[arg-type]  # a NeuronLayer
             if i + 1 < len(actor.layers):
                 syn = actor.layers[i + 1](spikes.reshape(1, t * b, -1)).view(1, t, b, -1)
                 constant = False

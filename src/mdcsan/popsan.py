@@ -57,7 +57,7 @@ except ImportError:  # numpy < 2
 #: ``NEURON_VDECAY``, ``SPIKE_PSEUDO_GRAD_WINDOW`` and ``spike_ts``) as ``lif-san`` options.
 POPSAN_OPTIONS: dict[str, Any] = {
     "coding": "pop-det", "neuron": "lif", "timesteps": 5, "det_threshold": 0.999, "threshold": 0.5,
-    "current_decay": 0.5, "voltage_decay": 0.75, "window": 0.5,
+    "current_decay": 0.5, "voltage_decay": 0.75, "surrogate_width": 0.5,
 }
 
 #: PopSAN's encoders as ``--coding`` values: its deterministic one (``PopSpikeEncoderRegularSpike``,

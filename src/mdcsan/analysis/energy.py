@@ -1,7 +1,9 @@
 """Synaptic operations and energy per action, the spiking actors against DAN and Pop-DAN.
 
-What is counted, for one action (one forward pass of one observation; T timesteps for a spiking
-actor, one pass for an MLP):
+Each actor counts its own operations (:meth:`~mdcsan.actors.Actor.operations`, a spiking actor's
+from the firing rates of its layers and its neuron kind's update); this module prices them and
+tabulates a run's. What is counted, for one action (one forward pass of one observation; T
+timesteps for a spiking actor, one pass for an MLP):
 
 - **Synaptic operations of the dense layers.** A layer ``in -> out`` fed by spikes costs one
   accumulate (AC) per presynaptic spike and postsynaptic neuron: ``spikes * out`` ACs, where
@@ -22,11 +24,15 @@ actor, one pass for an MLP):
   ``rate_output_fed_back * M * J_out * (T - 1) * fan_out`` ACs, reported as ``intra_ac``
   (``output_fed_back`` is the output rate over steps 1..T-1, recorded in ``firing_rates.csv``).
   An ILC-SAN actor with ``pop-det`` coding thus has no MAC but its encoder's.
+- **Neuron updates**, counted apart: every spiking neuron's state update at every step costs what
+  its kind declares (:attr:`~mdcsan.neurons.NeuronKind.ops`; LIF 2 MACs, DN 4 MACs and 1 AC),
+  reported as ``neuron_mac`` and ``neuron_ac``; ``energy_with_updates_pj`` includes them. The
+  totals ``ac``, ``mac``, ``energy_pj`` and the ratios to dan and pop-dan leave them out.
 
-Not counted, for every actor alike: biases, activation functions (ReLU, tanh), neuron state
-updates (including the ``pop-det`` coder's pseudo-voltage), random numbers of the stochastic
-codings, and memory traffic. The AC count is what event-driven (neuromorphic) hardware performs;
-a GPU runs dense products whatever the spikes.
+Not counted, for every actor alike: biases, activation functions (ReLU, tanh), the ``pop-det``
+coder's pseudo-voltage, random numbers of the stochastic codings, and memory traffic. The AC count
+is what event-driven (neuromorphic) hardware performs; a GPU runs dense products whatever the
+spikes.
 
 Energy is an estimate at 45 nm for 32-bit floating point (Horowitz, ISSCC 2014): 0.9 pJ per AC,
 4.6 pJ per MAC (3.7 pJ multiply + 0.9 pJ add).
@@ -37,11 +43,11 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ..actors import DAN, Actor, PopDAN, SpikingActor, make_actor
+from ..actors import Actor, SpikingActor, make_actor, recorded_options
 from ..config import read_record
 from ..errors import UserError
 from .tables import aligned, write_rows
@@ -56,7 +62,7 @@ TABLE_FIELDS = (
     "seed", "step", "actor", "coding", "timesteps",
     "rate_input", "rate_hidden1", "rate_hidden2", "rate_output", "rate_output_fed_back",
     "encoder_mac", "synaptic_ac", "synaptic_mac", "synaptic_mac_naive", "intra_ac", "decoder_ac", "decoder_mac",
-    "ac", "mac", "mac_naive", "energy_pj", "energy_naive_pj",
+    "ac", "mac", "mac_naive", "energy_pj", "energy_naive_pj", "neuron_mac", "neuron_ac", "energy_with_updates_pj",
     "dan_mac", "dan_energy_pj", "pop_dan_mac", "pop_dan_energy_pj",
     "dan_over_actor", "pop_dan_over_actor",
 )
@@ -67,107 +73,23 @@ def energy_pj(ac: float, mac: float) -> float:
     return E_AC_PJ * ac + E_MAC_PJ * mac
 
 
-def count_ops(layer_sizes: Sequence[tuple[int, int]], input_spikes: Sequence[float | None],
-              timesteps: int = 1) -> dict[str, float]:
-    """Synaptic operations of a stack of dense layers over one forward pass of ``timesteps`` steps.
-
-    ``layer_sizes[l] = (in_l, out_l)``. ``input_spikes[l]`` is the number of spikes layer l
-    receives over the whole pass (summed over its ``in_l`` inputs and the T steps), or ``None``
-    where layer l's input is analog and the same at every step (computed once).
-
-    Returns ``{"ac": sum of spikes_l * out_l over spike-fed layers, "mac": sum of in_l * out_l over
-    analog layers, "mac_naive": timesteps * mac}``.
-    """
-    if len(layer_sizes) != len(input_spikes):
-        raise ValueError(f"one input spike count per layer: {len(layer_sizes)} layers, "
-                         f"{len(input_spikes)} counts")
-    if timesteps < 1:
-        raise ValueError(f"timesteps must be at least 1, got {timesteps}")
-    ac = mac = 0.0
-    for (n_in, n_out), spikes in zip(layer_sizes, input_spikes, strict=True):
-        if spikes is None:
-            mac += n_in * n_out
-        else:
-            if not 0 <= spikes <= n_in * timesteps:
-                raise ValueError(f"a layer with {n_in} inputs receives between 0 and {n_in * timesteps} "
-                                 f"spikes in {timesteps} steps, got {spikes}")
-            ac += spikes * n_out
-    return {"ac": ac, "mac": mac, "mac_naive": timesteps * mac}
-
-
-def _layer_sizes(layers: Iterable[Any]) -> list[tuple[int, int]]:
-    return [(layer.in_features, layer.out_features) for layer in layers]
-
-
 def actor_ops(actor: Actor, rates: Mapping[str, float] | None = None) -> dict[str, Any]:
-    """Operations and energy per action of ``actor`` (any actor of :func:`mdcsan.actors.make_actor`).
+    """Operations and energy per action of ``actor`` (any actor of :func:`mdcsan.actors.make_actor`):
+    its :meth:`~mdcsan.actors.Actor.operations` for ``rates`` (a spiking actor's firing rates,
+    spikes per neuron and timestep, of every layer whose spikes feed a dense layer), priced.
 
-    ``rates`` (spiking actors only) maps each layer whose spikes feed a dense layer to its firing
-    rate, the mean spikes per neuron and timestep: ``"input"`` (spiking codings, not ``pop``) and
-    every hidden layer (``"hidden1"``, ``"hidden2"``); with a voltage readout also ``"output"``,
-    with intra-layer weights (and T > 1) ``"output_fed_back"``; other entries are ignored. A layer
-    of n neurons at rate r emits ``r * n * T`` spikes per action.
-
-    Returns a flat dict: ``actor``, ``timesteps`` (1 for MLPs), ``encoder_mac``, ``synaptic_ac``,
-    ``synaptic_mac``, ``synaptic_mac_naive``, ``intra_ac``, ``decoder_ac``, ``decoder_mac``, the
-    totals ``ac``, ``mac``, ``mac_naive`` and ``energy_pj``, ``energy_naive_pj`` (see the module
-    docstring).
+    Returns a flat dict: ``actor`` and the parts of :meth:`~mdcsan.actors.Actor.operations`, the
+    totals ``ac``, ``mac``, ``mac_naive``, ``energy_pj`` and ``energy_naive_pj`` (without the
+    neurons' updates), and ``energy_with_updates_pj`` (with them; module docstring).
     """
-    intra_ac = decoder_ac = 0.0
-    if isinstance(actor, SpikingActor):
-        t = actor.timesteps
-        sizes = _layer_sizes(actor.layers)
-        presynaptic = ["input", *actor.layer_names[:-1]]
-        analog = {"input"} if actor.coding == "pop" else set()
-        rates = dict(rates or {})
-        needed = [name for name in presynaptic if name not in analog]
-        voltage = actor.readout != "rate"
-        fed_back = actor.feeds_back and t > 1
-        needed += ["output"] * voltage + ["output_fed_back"] * fed_back
-        missing = [name for name in needed if name not in rates]
-        if missing:
-            raise UserError(f"{actor.name} with the {actor.coding!r} coding"
-                            f"{' and a voltage readout' if voltage else ''}"
-                            f"{' and intra-layer weights' if fed_back else ''} needs the firing rates of "
-                            f"{', '.join(missing)}; give a rate for each of {', '.join(needed)}")
-        for name in needed:
-            rate = float(rates[name])
-            if not 0.0 <= rate <= 1.0:
-                raise UserError(f"firing rate of {name} must lie in [0, 1] (spikes per neuron and "
-                                f"timestep), got {rate}")
-        spikes = [None if name in analog else float(rates[name]) * n_in * t
-                  for name, (n_in, _) in zip(presynaptic, sizes, strict=True)]
-        synaptic = count_ops(sizes, spikes, t)
-        encoder = actor.obs_dim if actor.encoder is None else actor.obs_dim * actor.encoder.pop_size
-        n_out = actor.act_dim * actor.decoder.group_size
-        if fed_back:  # spikes of steps 1..T-1 to fan_out neurons of their population each
-            intra_ac = (float(rates["output_fed_back"]) * n_out * (t - 1)
-                        * actor.intra.fan_out)  # type: ignore[union-attr]  # fed_back: intra is set
-        if voltage:  # one accumulate into its integrator neuron per output spike
-            decoder_ac, decoder = float(rates["output"]) * n_out * t, 0
-        else:
-            decoder = n_out
-    elif isinstance(actor, PopDAN):
-        t = 1
-        synaptic = count_ops(_layer_sizes(actor.mlp.layers), [None] * len(actor.mlp.layers))
-        encoder = actor.obs_dim * actor.encoder.pop_size
-        decoder = actor.act_dim * actor.decoder.group_size
-    elif isinstance(actor, DAN):
-        t = 1
-        synaptic = count_ops(_layer_sizes(actor.mlp.layers), [None] * len(actor.mlp.layers))
-        encoder = decoder = 0
-    else:
-        raise TypeError(f"no operation count for actor {type(actor).__name__}")
-    mac = encoder + synaptic["mac"] + decoder
-    mac_naive = encoder + synaptic["mac_naive"] + decoder
-    ac = synaptic["ac"] + intra_ac + decoder_ac
-    return {
-        "actor": actor.name, "timesteps": t,
-        "encoder_mac": float(encoder), "synaptic_ac": synaptic["ac"], "synaptic_mac": synaptic["mac"],
-        "synaptic_mac_naive": synaptic["mac_naive"], "intra_ac": intra_ac, "decoder_ac": decoder_ac,
-        "decoder_mac": float(decoder), "ac": ac, "mac": float(mac), "mac_naive": float(mac_naive),
-        "energy_pj": energy_pj(ac, mac), "energy_naive_pj": energy_pj(ac, mac_naive),
-    }
+    parts = actor.operations(rates)
+    encoder, decoder = parts["encoder_mac"], parts["decoder_mac"]
+    mac = encoder + parts["synaptic_mac"] + decoder
+    mac_naive = encoder + parts["synaptic_mac_naive"] + decoder
+    ac = parts["synaptic_ac"] + parts["intra_ac"] + parts["decoder_ac"]
+    return {"actor": actor.name, **parts, "ac": ac, "mac": mac, "mac_naive": mac_naive,
+            "energy_pj": energy_pj(ac, mac), "energy_naive_pj": energy_pj(ac, mac_naive),
+            "energy_with_updates_pj": energy_pj(ac + parts["neuron_ac"], mac + parts["neuron_mac"])}
 
 
 #: The layers a spiking actor's ``firing_rates.csv`` may hold, from input to output.
@@ -223,7 +145,8 @@ def energy_table(run_dir: str | Path, until: int | None = None) -> list[dict[str
     actor's)."""
     run_dir = Path(run_dir)
     config = read_record(run_dir, ("actor", "seeds", "obs_dim", "act_dim"))
-    name, options = config["actor"], dict(config.get("actor_options") or {})
+    name = config["actor"]
+    options = recorded_options(name, dict(config.get("actor_options") or {}))
     obs_dim, act_dim = int(config["obs_dim"]), int(config["act_dim"])
     try:
         actor = make_actor(name, obs_dim, act_dim, **options)
@@ -288,13 +211,15 @@ def plot(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
 
 def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
     """The table as aligned text: per seed, the spiking actor's ACs, MACs (and how many of them are
-    the encoder's) and energy (nJ) against pop-dan and dan."""
+    the encoder's) and energy (nJ) against pop-dan and dan, then its energy with its neurons'
+    updates."""
     header = ["seed", "step", "AC", "MAC", "of which encoder", "MAC naive", "energy nJ", "pop-dan nJ", "dan nJ",
-              "pop-dan/actor", "dan/actor"]
+              "pop-dan/actor", "dan/actor", "with updates nJ"]
     body = [[str(r["seed"]), str(r["step"]), f"{r['ac']:.0f}", f"{r['mac']:.0f}", f"{r['encoder_mac']:.0f}",
              f"{r['mac_naive']:.0f}",
              f"{r['energy_pj'] / 1e3:.2f}", f"{r['pop_dan_energy_pj'] / 1e3:.2f}", f"{r['dan_energy_pj'] / 1e3:.2f}",
-             f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}"] for r in rows]
+             f"{r['pop_dan_over_actor']:.2f}", f"{r['dan_over_actor']:.2f}",
+             f"{r['energy_with_updates_pj'] / 1e3:.2f}"] for r in rows]
     return aligned(header, body)
 
 

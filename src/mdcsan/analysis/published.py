@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import VARIANTS
-from ..neurons import THETA_STAR
+from ..neurons import THETA_STAR, neuron_kind
 
 
 @dataclass(frozen=True)
@@ -96,13 +96,25 @@ class Ordering:
     varies: tuple[str, ...] | None = None
 
     def pairs(self, hi: Mapping[str, Any], lo: Mapping[str, Any]) -> bool:
-        """Whether rows ``hi`` and ``lo`` are a pair this claim compares."""
+        """Whether rows ``hi`` and ``lo`` are a pair this claim compares (where ``neuron`` varies,
+        the parameters of either neuron kind vary with it)."""
         if not (self.higher.matches(hi) and self.lower.matches(lo)):
             return False
         if self.varies is None:
             return True
         a, b = hi.get("options", {}), lo.get("options", {})
-        return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in self.varies)
+        varies = set(self.varies)
+        if "neuron" in varies:
+            varies |= neuron_parameters(a.get("neuron")) | neuron_parameters(b.get("neuron"))
+        return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in varies)
+
+
+def neuron_parameters(name: str | None) -> set[str]:
+    """The parameters the neuron kind ``name`` declares (none for a kind not found here)."""
+    try:
+        return set(neuron_kind(name).params) if name is not None else set()
+    except ValueError:
+        return set()
 
 
 @dataclass(frozen=True)

@@ -106,7 +106,7 @@ class Run:
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
     """``actor`` followed by the options whose values differ from the actor's defaults, e.g.
     ``"lif-san (coding=pop-det)"``; an unknown actor shows all its options."""
-    defaults = _actor_defaults(actor)
+    defaults = _actor_defaults(actor, options)
     differ = {k: v for k, v in options.items() if k not in defaults or _plain(v) != defaults[k]}
     if not differ:
         return actor
@@ -150,7 +150,7 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     versions = config.get("versions")
     return Run(run_dir, config["env"], config["actor"], label, evaluations, start_steps,
                ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)),
-               {**_actor_defaults(config["actor"]), **_plain(options)},
+               {**_actor_defaults(config["actor"], options), **_plain(options)},
                str(versions.get("mujoco", "")) if isinstance(versions, dict) else "")
 
 
@@ -856,8 +856,18 @@ def _configuration_order(label: str) -> tuple[int, str]:
     return (order.index(actor) if actor in order else len(order), label)
 
 
-def _actor_defaults(actor: str) -> dict[str, Any]:
-    return {k: _plain(v) for k, v in default_options(actor).items()} if actor in ACTORS else {}
+def _actor_defaults(actor: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The defaults of ``actor``, its neuron kind's parameters and its surrogate's width those of the
+    kind and surrogate ``options`` give (of the actor's own where the kind is not found here)."""
+    if actor not in ACTORS:
+        return {}
+    own = default_options(actor)
+    try:
+        chosen = default_options(actor, options.get("neuron"), options.get("surrogate"))
+    except ValueError:
+        chosen = own
+    defaults: dict[str, Any] = {**chosen, **{k: own[k] for k in ("neuron", "surrogate") if k in own}}
+    return {k: _plain(v) for k, v in defaults.items()}
 
 
 def _plain(value: Any) -> Any:

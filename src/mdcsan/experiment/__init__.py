@@ -6,7 +6,8 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     tasks = ["Hopper-v5", "Ant-v5"]             # Gymnasium task ids
     actors = ["dan", "mdc-san"]                 # `mdcsan train --actor` names
     codings = ["pop", "poi"]                    # optional, spiking actors only (default: the actor's)
-    neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's)
+    neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's);
+                                                # a kind of your own as "MODULE:ATTR"
     pop_outputs = ["relu", "linear"]            # optional, pop-dan only (default: the actor's)
 
     [train]                                     # optional: any other `mdcsan train` setting
@@ -22,8 +23,10 @@ seeds, in its own run folder ``RUNS_DIR/NAME``, NAME being ``TASK_ACTOR``,
 spiking configuration whose ``[train]`` sets ``dn_theta`` (pre-learned neuron parameters in place
 of theta*) adds ``_theta-ID``, ID naming the file's four values, not its path
 (:func:`~mdcsan.experiment.grid.theta_id`; e.g. ``Hopper-v5_mdc-san_pop_dn_theta-1a2b3c4d``), so
-that it never shares theta*'s folder. Grids that share a configuration with the same settings
-share its run folder.
+that it never shares theta*'s folder. A neuron named ``MODULE:ATTR`` (a
+:class:`~mdcsan.neurons.NeuronKind` of the user's, :func:`~mdcsan.neurons.neuron_kind`) is
+imported by each training process from the Python path it inherits, and named in the folder with
+``-`` for ``:``. Grids that share a configuration with the same settings share its run folder.
 
 Running a grid again does only what is missing: a run whose checkpoint has reached its total steps
 is skipped, an unfinished one is resumed from its checkpoint (``total_steps`` may have grown), a

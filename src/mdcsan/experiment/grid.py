@@ -25,7 +25,7 @@ from ..actors import ACTORS, POP_OUTPUTS, SpikingActor, default_options
 from ..coding import CODINGS
 from ..config import HINTS, SPIKING_SETTINGS, TrainConfig, seed_blocks, with_protocol
 from ..errors import UserError
-from ..neurons import NEURON_KINDS
+from ..neurons import neuron_kind
 
 #: Top-level keys of a grid file.
 GRID_KEYS = ("name", "description", "tasks", "actors", "codings", "neurons", "pop_outputs", "train")
@@ -79,7 +79,12 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
     tasks = _names(grid, "tasks", label, required=True)
     actors = _names(grid, "actors", label, required=True, allowed=ACTORS)
     codings = _names(grid, "codings", label, allowed=CODINGS)
-    neurons = _names(grid, "neurons", label, allowed=NEURON_KINDS)
+    neurons = _names(grid, "neurons", label)
+    for kind in neurons:
+        try:
+            neuron_kind(kind)
+        except ValueError as err:
+            raise UserError(f"{label}: 'neurons': {err}") from None
     pop_outputs = _names(grid, "pop_outputs", label, allowed=POP_OUTPUTS)
     train = _train_settings(grid.get("train", {}), label)
     configurations = []
@@ -129,7 +134,9 @@ def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     if issubclass(ACTORS[cfg.actor], SpikingActor):
         parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
         if cfg.dn_theta is not None:
-            parts.append(f"theta-{theta_id(cfg.actor_options()['theta'] if theta is None else theta)}")
+            from ..analysis.clustering import load_theta  # scikit-learn and matplotlib: only when a name needs it
+
+            parts.append(f"theta-{theta_id(load_theta(Path(cfg.dn_theta)) if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
     return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", p) for p in parts)
@@ -253,6 +260,8 @@ def _train_settings(table: Any, label: str) -> dict[str, Any]:
 def _matches(value: Any, hint: Any) -> bool:
     """Whether a TOML value has the type ``hint`` of a setting (no bool for a number)."""
     origin = typing.get_origin(hint)
+    if origin is dict:
+        return isinstance(value, dict)
     if origin in (types.UnionType, typing.Union):
         return any(_matches(value, h) for h in typing.get_args(hint))
     if origin is list:
