@@ -28,6 +28,7 @@ nav:
   - Command-line reference: cli.md
   - Design notes: design.md
   - Source layout: architecture.md
+  - Contributing: contributing.md
   - Glossary: glossary.md
   - Changelog: changelog.md
 
