@@ -41,7 +41,7 @@ import gymnasium
 import numpy as np
 
 from mdcsan.evaluate import Evaluator, policies_act, summarize
-from mdcsan.popsan import import_popsan
+from mdcsan.popsan_import import import_popsan
 from mdcsan.runs import EVAL_FIELDS, CsvLog, load_policy, typed_command, versions, write_json
 
 EPOCH_STEPS = 10_000

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from mdcsan.actors import make_actor
-from mdcsan.analysis.fields import GAP_LEVEL, fields_tables, gap
+from mdcsan.analysis.receptive_fields import GAP_LEVEL, fields_tables, gap
 from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.runs import policy_path, save_policy

@@ -41,7 +41,7 @@ from mdcsan.nir_export import (
     reference_spikes,
     to_nir,
 )
-from mdcsan.popsan import import_popsan
+from mdcsan.popsan_import import import_popsan
 from mdcsan.runs import Policy, policy_path, save_policy
 
 # its tests share module-scoped runs: one xdist worker runs them all, so each run is made once

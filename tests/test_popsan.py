@@ -15,11 +15,11 @@ import pytest
 import torch
 
 import mdcsan
-from mdcsan import popsan
+from mdcsan import popsan_import as popsan
 from mdcsan.cli import main
 from mdcsan.errors import UserError
 from mdcsan.evaluate import evaluate_run
-from mdcsan.popsan import import_popsan, read_checkpoint, read_mean_var
+from mdcsan.popsan_import import import_popsan, read_checkpoint, read_mean_var
 from mdcsan.replay import NORM_EPS
 
 # its tests share module-scoped runs: one xdist worker runs them all, so each run is made once

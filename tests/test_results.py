@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mdcsan.actors import ACTORS, default_options, recorded_options
-from mdcsan.config import FIELDS, from_record
+from mdcsan.config import SETTINGS, from_record
 from mdcsan.experiment.grid import block_name, run_name, theta_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -117,7 +117,7 @@ def test_every_record_of_mdcsan_train_holds_its_full_settings():
     trained = [(f, r) for f, r in records(RESULTS) if r.get("actor") in ACTORS and "reconstructed" not in r]
     assert len(trained) > 50
     for folder, record in trained:
-        assert set(FIELDS) - LATER_SETTINGS <= set(record), (folder, sorted(set(FIELDS) - set(record)))
+        assert set(SETTINGS) - LATER_SETTINGS <= set(record), (folder, sorted(set(SETTINGS) - set(record)))
         options = recorded_options(record["actor"], record["actor_options"])
         neuron = options.get("neuron")  # and the parameters of its neuron kind
         assert set(default_options(record["actor"], neuron)) - {"surrogate"} <= set(options), folder

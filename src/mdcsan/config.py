@@ -242,7 +242,7 @@ class TrainConfig:
         what to do, for settings that cannot run, or whose run would learn or report nothing."""
         for name in ("actor", "obs_norm", "protocol", "coding", "surrogate", "connections", "readout", "pop_output",
                      "precision"):
-            choices = FIELDS[name].metadata["argparse"]["choices"]
+            choices = SETTINGS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
                 raise UserError(f"unknown {spell(name)} {getattr(self, name)!r}; "
                                 f"choose one of: {', '.join(choices)}")
@@ -336,7 +336,9 @@ class TrainConfig:
         return opts
 
 
-FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+#: Every setting's dataclass field by name: its default, and in its metadata its flag's help and
+#: argparse options (:func:`flag`).
+SETTINGS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 
 
 #: Each setting's type annotation, resolved (e.g. ``int | None``, ``list[int]``).
@@ -352,7 +354,7 @@ def scalar_type(name: str) -> type:
 
 def flag_name(name: str) -> str:
     """The command-line flag of setting ``name``, e.g. ``--total-steps``."""
-    return FIELDS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
+    return SETTINGS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
 
 
 #: How messages name a setting: ``"flag"`` (the command line's ``--eval-every``, the default) or
@@ -372,7 +374,7 @@ def spell(name: str, value: Any = _NO_VALUE) -> str:
         if value is _NO_VALUE:
             return name
         return f"{name}={str(value)!r}" if isinstance(value, Path) else f"{name}={value!r}"
-    flag = flag_name(name) if name in FIELDS else f"--{name.replace('_', '-')}"
+    flag = flag_name(name) if name in SETTINGS else f"--{name.replace('_', '-')}"
     return flag if value is _NO_VALUE or isinstance(value, bool) else f"{flag} {_as_typed(value)}"
 
 
@@ -401,10 +403,10 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
     and the default it stands for (``defaults`` override what the help shows, for a command with
     other defaults; ``helps`` replace a help text). A flag not given leaves no attribute on the
     parsed namespace (:func:`given_settings` collects the ones given)."""
-    shown = {f.name: f.default for f in FIELDS.values() if f.default is not dataclasses.MISSING}
+    shown = {f.name: f.default for f in SETTINGS.values() if f.default is not dataclasses.MISSING}
     shown.update(defaults or {})
-    for name in names or list(FIELDS):
-        meta = FIELDS[name].metadata
+    for name in names or list(SETTINGS):
+        meta = SETTINGS[name].metadata
         options = dict(meta["argparse"])
         flags = options.pop("flags", (flag_name(name),))
         text = (helps or {}).get(name, meta["help"])
@@ -438,7 +440,7 @@ def _typed_items(value: Any) -> list[str]:
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The settings a parsed command line gave (flags added by :func:`add_flags`)."""
-    return {k: v for k, v in vars(args).items() if k in FIELDS}
+    return {k: v for k, v in vars(args).items() if k in SETTINGS}
 
 
 def from_record(record: dict[str, Any]) -> TrainConfig:
@@ -446,9 +448,9 @@ def from_record(record: dict[str, Any]) -> TrainConfig:
     ignored, and settings added since the record was written count at the values such a run had
     (:data:`RECORD_DEFAULTS`; an actor's option, :data:`~mdcsan.actors.RECORDED_BEFORE`; else the
     defaults)."""
-    settings = {k: v for k, v in record.items() if k in FIELDS}
+    settings = {k: v for k, v in record.items() if k in SETTINGS}
     before = RECORDED_BEFORE.get(settings.get("actor", TrainConfig.actor), {})
-    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in before.items() if k in FIELDS}, **settings})
+    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in before.items() if k in SETTINGS}, **settings})
 
 
 def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:
@@ -495,7 +497,7 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
             return default_options(cfg.actor, cfg.neuron, cfg.surrogate if spiking else None).get(name)
         return given
 
-    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
+    return [k for k in SETTINGS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
             and not (k in MACHINE_SETTINGS and getattr(new, k) is None)
             and not (getattr(stored, k) is None and getattr(new, k) is None)]
 
@@ -586,7 +588,7 @@ def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[st
                                    protocol=None)
     always = ("env", "actor", "seeds", "total_steps", "device")
     flags: list[str] = []
-    for name in FIELDS if names is None else names:
+    for name in SETTINGS if names is None else names:
         value = getattr(cfg, name)
         if value is None or (name not in always and value == getattr(baseline, name)):
             continue

@@ -32,8 +32,8 @@ from .actors import make_actor, select_member
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
 from .collect import ActingStep, Collector, NonFiniteError
 from .config import (
-    FIELDS,
     RESUMABLE_CHANGES,
+    SETTINGS,
     TrainConfig,
     add_flags,
     flag_name,
@@ -436,9 +436,9 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
         TrainingStopped: SIGINT (Ctrl-C, a notebook's interrupt) or SIGTERM stopped the run; it
             finished the step and wrote a checkpoint first.
     """
-    unknown = sorted(set(settings) - set(FIELDS))
+    unknown = sorted(set(settings) - set(SETTINGS))
     if unknown:
-        raise UserError(f"unknown settings {unknown}; the settings are TrainConfig's fields: {', '.join(FIELDS)}")
+        raise UserError(f"unknown settings {unknown}; the settings are TrainConfig's fields: {', '.join(SETTINGS)}")
     if config is not None and resume is not None:
         raise UserError("resume continues a run with its own settings: give the changes as keywords, not a config")
     # a config gives the fields it sets apart from the defaults, so that a --protocol preset fills the rest

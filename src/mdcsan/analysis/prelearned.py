@@ -28,7 +28,7 @@ import numpy as np
 from torch import Tensor
 
 from ..actors import initial_actor
-from ..config import ACTOR_OPTION_FIELDS, FIELDS, flag_name, from_record, read_record
+from ..config import ACTOR_OPTION_FIELDS, SETTINGS, flag_name, from_record, read_record
 from ..errors import UserError
 from ..neurons import LEARNABLE_THETA_INIT, THETA_PARAMETERS, THETA_STAR
 from ..runlog import theta_rows
@@ -95,7 +95,7 @@ def pooled_settings(record: Mapping[str, Any]) -> dict[str, Any]:
     the actor learning rate it used, so that an option left to its default matches the same value
     given."""
     cfg = from_record(dict(record))
-    settings = {k: getattr(cfg, k) for k in FIELDS if k not in POOLED_MAY_DIFFER and k not in ACTOR_OPTION_FIELDS}
+    settings = {k: getattr(cfg, k) for k in SETTINGS if k not in POOLED_MAY_DIFFER and k not in ACTOR_OPTION_FIELDS}
     settings["actor_lr"] = record.get("actor_lr_used", cfg.actor_lr)
     settings["actor_options"] = record.get("actor_options")
     return settings
