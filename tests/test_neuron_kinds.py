@@ -3,12 +3,15 @@ reference path (autograd over the kind's step function) with every surrogate, an
 flags, checks and records that follow from what a kind declares (docs/design.md, 'Neuron kinds')."""
 
 import argparse
+import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
 
 from mdcsan.actors import default_options, make_actor, recorded_options
+from mdcsan.analysis.prelearned import pooled_settings
 from mdcsan.analysis.report import configuration_label
 from mdcsan.config import TrainConfig, add_flags, changed_settings, given_settings, train_flags
 from mdcsan.ensemble import seed_generators
@@ -148,3 +151,15 @@ def test_a_record_from_before_kinds_declared_their_parameters_reads_as_today():
     assert "theta" not in lif and lif["voltage_decay"] == 0.75
     assert configuration_label("mdc-san", {**lif}) == "mdc-san (neuron=lif)"
     assert set(default_options("lif-san")) == set(make_actor("lif-san", 3, 1).options)
+
+
+def test_a_pre_learning_recorded_before_pools_with_one_recorded_today():
+    """`mdcsan prelearn --cluster` pools run folders whose settings agree: a committed Fig. 5 block,
+    recorded before kinds declared their parameters, agrees with the same run recorded today."""
+    path = Path(__file__).parents[1] / "results" / "paper-main-300k" / \
+        "AntNoContactForces-v5_mdc-san_pop_dn-learnable_seeds0-2" / "config.json"
+    old = json.loads(path.read_text())
+    today = {**old, "surrogate": None, "surrogate_width": None, "neuron_options": {},
+             "actor_options": make_actor("mdc-san", old["obs_dim"], old["act_dim"], neuron="dn-learnable").options}
+    assert "window" in old["actor_options"] and "surrogate" in today["actor_options"]
+    assert pooled_settings(old) == pooled_settings(today)

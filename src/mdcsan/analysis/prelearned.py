@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from torch import Tensor
 
-from ..actors import initial_actor
+from ..actors import default_options, initial_actor, recorded_options
 from ..config import ACTOR_OPTION_FIELDS, SETTINGS, flag_name, from_record, read_record
 from ..errors import UserError
 from ..neurons import LEARNABLE_THETA_INIT, THETA_PARAMETERS, THETA_STAR
@@ -91,13 +91,20 @@ class PooledRuns:
 
 def pooled_settings(record: Mapping[str, Any]) -> dict[str, Any]:
     """The settings of a run that folders pooled as one run must share: every setting but
-    :data:`POOLED_MAY_DIFFER`, the actor's options as the run resolved them (``actor_options``) and
-    the actor learning rate it used, so that an option left to its default matches the same value
-    given."""
+    :data:`POOLED_MAY_DIFFER`, the actor's options as the run resolved them (``actor_options``, read
+    as :func:`~mdcsan.actors.recorded_options` reads them, the defaults filled in) and the actor
+    learning rate it used, so that an option left to its default matches the same value given."""
     cfg = from_record(dict(record))
     settings = {k: getattr(cfg, k) for k in SETTINGS if k not in POOLED_MAY_DIFFER and k not in ACTOR_OPTION_FIELDS}
     settings["actor_lr"] = record.get("actor_lr_used", cfg.actor_lr)
-    settings["actor_options"] = record.get("actor_options")
+    options = record.get("actor_options")
+    if isinstance(options, dict):  # as read today, each default filled in: records before and after an option agree
+        options = recorded_options(cfg.actor, options)
+        try:
+            options = {**default_options(cfg.actor, options.get("neuron"), options.get("surrogate")), **options}
+        except ValueError:  # a neuron kind not found here: compared as recorded
+            pass
+    settings["actor_options"] = options
     return settings
 
 
