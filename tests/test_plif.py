@@ -35,6 +35,11 @@ def test_plif_by_hand():
                                torch.tensor([0.4, 0.6, 0.1], dtype=torch.float64), rtol=1e-15, atol=1e-15)
     assert spikes.flatten().tolist() == [0.0, 1.0, 0.0]
     assert NEURONS["plif"].fused is None and NEURONS["plif"].per_seed
+    # the input entering whole (decay_input 0): H = V' / 2 + x = 0.8 (a spike), 0.8 after the reset, 0.2
+    whole = PLIF(seed_generators([0], "actor"), decay_input=0).double()
+    spikes, states = chain(whole, torch.tensor([0.8, 0.8, 0.2], dtype=torch.float64).view(1, 3, 1, 1), 3, False)
+    assert [s.v.item() for s in states] == pytest.approx([0.8, 0.8, 0.2], abs=1e-15)
+    assert spikes.flatten().tolist() == [1.0, 1.0, 0.0]
 
 
 def test_tau_is_learned_per_seed_and_layer_through_autograd():
@@ -78,6 +83,9 @@ def test_energy_counts_a_plif_update_as_one_mac_and_one_ac():
     # 3 hidden and 2 output neurons, 5 steps: 25 updates of 1 MAC and 1 AC each
     assert (ops["neuron_mac"], ops["neuron_ac"]) == (25.0, 25.0)
     assert ops["energy_with_updates_pj"] == pytest.approx(ops["energy_pj"] + 25 * (0.9 + 4.6))
+    # the input entering whole, (1 - k) V' + x: one MAC alone
+    whole = actor_ops(make_actor("lif-san", 2, 1, neuron="plif", decay_input=0, **TINY), {"hidden1": 0.5})
+    assert (whole["neuron_mac"], whole["neuron_ac"]) == (25.0, 0.0)
 
 
 def snntorch_output(path, inputs: torch.Tensor) -> torch.Tensor:
@@ -89,13 +97,13 @@ def snntorch_output(path, inputs: torch.Tensor) -> torch.Tensor:
         return torch.stack([net(x)[0] for x in inputs])
 
 
-@pytest.mark.parametrize("taus", [(2.0, 2.0, 2.0), (1.7, 3.1, 5.3)])
-def test_nir_export_as_lif_nodes_runs_in_snntorch(tmp_path, taus):
+@pytest.mark.parametrize("taus, decay_input", [((2.0, 2.0, 2.0), 1), ((1.7, 3.1, 5.3), 1), ((2.0, 2.0, 2.0), 0)])
+def test_nir_export_as_lif_nodes_runs_in_snntorch(tmp_path, taus, decay_input):
     """A one-seed lif-san actor with PLIF neurons, each layer's tau its own, as NIR LIF nodes (one
-    time constant per neuron, the layer's 1 / tau folded into the edges into it): snnTorch fires
-    mdcsan's output spikes, exactly at tau = 2 (1 / tau = 0.5 scales without rounding), and but for
-    spikes within float rounding of the threshold at other taus."""
-    actor = make_actor("lif-san", 11, 3, 1.0, (0,), neuron="plif")
+    time constant per neuron, the layer's 1 / tau folded into the edges into it where the input
+    decays): snnTorch fires mdcsan's output spikes, exactly at tau = 2 (1 / tau = 0.5 scales
+    without rounding), and but for spikes within float rounding of the threshold at other taus."""
+    actor = make_actor("lif-san", 11, 3, 1.0, (0,), neuron="plif", decay_input=decay_input)
     with torch.no_grad():
         for layer, neuron, tau in zip(actor.layers, actor.neurons, taus, strict=True):
             neuron.w.fill_(-math.log(tau - 1.0))
@@ -117,7 +125,7 @@ def test_nir_export_as_lif_nodes_runs_in_snntorch(tmp_path, taus):
     theirs = snntorch_output(tmp_path / "plif.nir", host.input_spikes(obs))
     assert 0.005 < ours.mean() < 0.5
     if taus == (2.0, 2.0, 2.0):
-        assert torch.equal(theirs, ours)
+        assert torch.equal(theirs, ours) and graph.metadata["neuron"]["decay_input"] == decay_input
     else:
         assert (theirs == ours).float().mean() > 0.999
 

@@ -439,8 +439,8 @@ class SpikingActor(Actor):
         every hidden layer (``"hidden1"``, ``"hidden2"``); with a voltage readout also ``"output"``,
         with intra-layer weights (and T > 1) ``"output_fed_back"``; other entries are ignored. A
         layer of n neurons at rate r emits ``r * n * T`` spikes per action. The neurons' updates
-        are the neuron kind's :attr:`~mdcsan.neurons.NeuronKind.ops` for each spiking neuron and
-        step.
+        are the neuron kind's :meth:`~mdcsan.neurons.NeuronKind.update_ops` for each spiking neuron
+        and step.
 
         Raises:
             UserError: a rate is missing or outside [0, 1].
@@ -478,12 +478,13 @@ class SpikingActor(Actor):
         else:
             decoder = n_out
         updates = sum(n for _, n in sizes) * t  # every spiking neuron at every step
+        ops = self.kind.update_ops(self.neurons[0])
         return {"timesteps": t, "encoder_mac": float(self.obs_dim if self.encoder is None
                                                      else self.obs_dim * self.encoder.pop_size),
                 "synaptic_ac": synaptic["ac"], "synaptic_mac": synaptic["mac"],
                 "synaptic_mac_naive": synaptic["mac_naive"], "intra_ac": intra_ac, "decoder_ac": decoder_ac,
-                "decoder_mac": float(decoder), "neuron_mac": float(self.kind.ops.mac * updates),
-                "neuron_ac": float(self.kind.ops.ac * updates)}
+                "decoder_mac": float(decoder), "neuron_mac": float(ops.mac * updates),
+                "neuron_ac": float(ops.ac * updates)}
 
     def decode(self, spikes: Tensor) -> Tensor:
         """The pre-tanh action ``[E, B, M]`` from the output spikes ``[E, T, B, M * J_out]``:

@@ -155,13 +155,14 @@ class NeuronKind:
     state, its ``step`` the step function); its constructor takes ``threshold``, ``surrogate``,
     each of ``params`` by keyword, and, where it declares them, the layer's ``size`` and the seeds'
     ``generators`` (for trainable parameters with a seed axis). ``help``: one line. ``params``: the
-    kind's own parameters. ``fused``: its fused chain, if any. ``ops``: one neuron's update.
+    kind's own parameters. ``fused``: its fused chain, if any. ``ops``: one neuron's update, or a
+    function of a layer to it where the layer's parameters change the count (:meth:`update_ops`).
     ``nir``: its NIR mapping, or ``None`` with ``nir_reason``, why NIR cannot express it."""
 
     layer: type[NeuronLayer]
     help: str
     params: Mapping[str, Param]
-    ops: Ops
+    ops: Ops | Callable[[Any], Ops]
     fused: FusedChain | None = None
     nir: NIRMapping | None = None
     nir_reason: str = "its kind declares no NIR mapping"
@@ -185,6 +186,10 @@ class NeuronKind:
         """Whether the layer holds trainable parameters with a seed axis (it takes the seeds'
         generators)."""
         return "generators" in self.extras
+
+    def update_ops(self, layer: nn.Module) -> Ops:
+        """The operations of one neuron's update in ``layer``, a layer of this kind."""
+        return self.ops if isinstance(self.ops, Ops) else self.ops(layer)
 
     def defaults(self) -> dict[str, Any]:
         """Each parameter's default, by name."""
