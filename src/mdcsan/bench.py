@@ -1,8 +1,9 @@
 """``mdcsan bench``: steady-state training throughput, where the time goes, memory and GFLOP/s.
 
-It runs the training loop's own pieces (``Trainer.act``, ``Trainer.env_step``, the TD3 update on a
-sampled batch) after a warm-up that fills the replay store and compiles what is compiled, then
-times ``--steps`` environment steps with one gradient step each, and one evaluation.
+It runs the training loop's own pieces (:meth:`~mdcsan.collect.Collector.act`,
+:meth:`~mdcsan.collect.Collector.step`, the TD3 update on a sampled batch) after a warm-up that
+fills the replay store and compiles what is compiled, then times ``--steps`` environment steps
+with one gradient step each, and one evaluation.
 """
 
 from __future__ import annotations

@@ -24,9 +24,10 @@ from .torch_ops import compile_static
 
 #: An action component beyond this magnitude counts as saturated (``act_saturated`` in progress.csv).
 SATURATED = 0.99
-#: An actor's forward pass with its statistics: observations ``[E, B, obs_dim]`` -> actions in
-#: [-1, 1] ``[E, B, act_dim]`` and per-layer firing rates ``{layer: [E, B]}``.
-Policy = Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+#: An actor's forward pass with its statistics (:meth:`~mdcsan.actors.Actor.forward_with_stats`):
+#: observations ``[E, B, obs_dim]`` -> actions in [-1, 1] ``[E, B, act_dim]`` and per-layer firing
+#: rates ``{layer: [E, B]}``. (A policy loaded from a run folder is :class:`mdcsan.runs.Policy`.)
+ForwardWithStats = Callable[[torch.Tensor], tuple[torch.Tensor, dict[str, torch.Tensor]]]
 
 
 class ActingStep:
@@ -35,21 +36,21 @@ class ActingStep:
     and per-seed diagnostics ``[E]``: ``obs_clipped``, ``act_saturated`` and (spiking actors)
     ``fr_output`` (see :meth:`Collector.act`).
 
-    ``policy`` is the actor's forward pass (:data:`Policy`), ``norm`` the run's observation
+    ``forward`` is the actor's forward pass (:data:`ForwardWithStats`), ``norm`` the run's observation
     statistics, read as inputs at every call. Fast path (``compiled``): the whole step compiled
     by :func:`~mdcsan.torch_ops.compile_static`, the normalisation and the diagnostics fused with
     the actor's forward pass, which saves their dispatch (about 0.25 of 0.5 ms a step at one seed);
     equal to the plain step to float rounding (tested). Plain: the same function run eagerly."""
 
-    def __init__(self, policy: Policy, norm: RunningNorm, compiled: bool, device_type: str) -> None:
-        self.policy, self.norm = policy, norm
+    def __init__(self, forward: ForwardWithStats, norm: RunningNorm, compiled: bool, device_type: str) -> None:
+        self.forward, self.norm = forward, norm
         self._step = compile_static(self.pure, device_type) if compiled else self.pure
 
     def pure(self, raw: torch.Tensor, count: torch.Tensor, mean: torch.Tensor,
              m2: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The step on ``raw [E, obs_dim]`` with the statistics given (:meth:`RunningNorm.stats`)."""
         seen, clipped = self.norm.normalize_counting_clipped(raw, self.norm.scale((count, mean, m2)))
-        a, stats = self.policy(seen.unsqueeze(1))
+        a, stats = self.forward(seen.unsqueeze(1))
         a = a[:, 0]
         diag = {"obs_clipped": clipped, "act_saturated": (a.abs() > SATURATED).to(torch.float32).mean(dim=1)}
         if "output" in stats:
