@@ -6,7 +6,8 @@ A grid is a TOML file (the shipped ones are in ``mdcsan/grids``)::
     tasks = ["Hopper-v5", "Ant-v5"]             # Gymnasium task ids
     actors = ["dan", "mdc-san"]                 # `mdcsan train --actor` names
     codings = ["pop", "poi"]                    # optional, spiking actors only (default: the actor's)
-    neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's)
+    neurons = ["dn", "lif"]                     # optional, spiking actors only (default: the actor's);
+                                                # a kind of your own as "MODULE:ATTR"
     pop_outputs = ["relu", "linear"]            # optional, pop-dan only (default: the actor's)
 
     [train]                                     # optional: any other `mdcsan train` setting
@@ -28,8 +29,11 @@ of theta*) adds ``_theta-ID``, ID naming the file's four values, not its path
 that it never shares theta*'s folder; likewise a task with ``env_kwargs`` adds ``_kw-ID`` to the
 names of its configurations, ID naming the arguments
 (:func:`~mdcsan.experiment.grid.env_kwargs_id`; e.g. ``Walker2d-v5_dan_kw-1a2b3c4d``). A task's
-keyword arguments are checked when the grid is read, by making the task once. Grids that share a
-configuration with the same settings share its run folder.
+keyword arguments are checked when the grid is read, by making the task once. A
+neuron named ``MODULE:ATTR`` (a :class:`~mdcsan.neurons.NeuronKind` of the user's,
+:func:`~mdcsan.neurons.neuron_kind`) is imported by each training process from the Python path it
+inherits, and named in the folder with ``-`` for ``:``. Grids that share a configuration with the
+same settings share its run folder.
 
 Running a grid again does only what is missing: a run whose checkpoint has reached its total steps
 is skipped, an unfinished one is resumed from its checkpoint (``total_steps`` may have grown), a
