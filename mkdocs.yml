@@ -24,6 +24,7 @@ nav:
       - DDPG: algorithms/ddpg.md
       - SAC: algorithms/sac.md
   - Reproducing the paper: reproducing.md
+  - Running on a cluster: cluster.md
   - Report, figures and energy: report.md
   - Resume and faults: resume.md
   - Python API: api.md
@@ -32,6 +33,7 @@ nav:
   - Command-line reference: cli.md
   - Design notes: design.md
   - Source layout: architecture.md
+  - Contributing: contributing.md
   - Glossary: glossary.md
   - Changelog: changelog.md
 

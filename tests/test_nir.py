@@ -28,21 +28,20 @@ from mdcsan.cli import main
 from mdcsan.coding import CODINGS, integrator_voltages
 from mdcsan.errors import UserError
 from mdcsan.neurons import LIF, simulate
+from mdcsan.neurons.lif import cubalif_decays, lif_to_cubalif
 from mdcsan.nir_export import (
     DEFAULT_DT,
     NIR_FORMAT,
     NIRHost,
     check_exportable,
-    cubalif_decays,
     export_nir,
     integrator_decay,
     integrator_node,
-    lif_to_cubalif,
     read_nir,
     reference_spikes,
     to_nir,
 )
-from mdcsan.popsan import import_popsan
+from mdcsan.popsan_import import import_popsan
 from mdcsan.runs import Policy, policy_path, save_policy
 
 # its tests share module-scoped runs: one xdist worker runs them all, so each run is made once

@@ -13,10 +13,11 @@ flag (``--eval-every``) from the command line, as its keyword (``eval_every``) f
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import typing
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from .algorithms import ALGORITHMS, LOG_STDS, PRECISIONS
 from .coding import CODINGS, READOUTS
 from .errors import UserError
 from .machine import MIN_BF16_SPEEDUP, Bf16Speed, bf16_speed, cpu_cores
-from .neurons import NEURON_KINDS
+from .neurons import NEURONS, SURROGATES, neuron_kind
 from .replay import OBS_NORMS
 
 #: Settings a resumed run may change; every other one must match the stored run.
@@ -41,7 +42,9 @@ RESUMABLE_CHANGES = ("total_steps", "device", "tensorboard", "progress", "checkp
 #: (:func:`machine_settings`). Shorter runs (tests, quick looks) stay plain, fp32 and in one process.
 LONG_RUN_STEPS = 100_000
 #: Settings passed to the actor as they are (``make_actor``'s options) when given; None is the actor's default.
-ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "det_threshold", "connections", "readout", "pop_output")
+#: (``neuron_options`` gives the neuron kind's parameters, each an option of its own.)
+ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "surrogate", "surrogate_width", "det_threshold", "connections",
+                       "readout", "pop_output")
 #: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
 #: and a wish left to the machine matches any recorded choice.
 MACHINE_SETTINGS = ("precision", "workers")
@@ -62,13 +65,61 @@ SPIKING_PROTOCOLS: dict[str, dict[str, Any]] = {"popsan": {"det_threshold": 0.99
 #: an algorithm that does not take one refuses a value other than its default.
 ALGORITHM_SETTINGS = tuple(dict.fromkeys(k for a in ALGORITHMS.values() for k in a.settings))
 #: Settings that only spiking actors take.
-SPIKING_SETTINGS = ("coding", "neuron", "timesteps", "dn_theta", "det_threshold", "connections", "readout")
+SPIKING_SETTINGS = ("coding", "neuron", "neuron_options", "timesteps", "surrogate", "surrogate_width", "dn_theta",
+                    "det_threshold", "connections", "readout")
+#: Words of ``--env-kwargs`` that are a Python literal misspelt, and the literal: refused rather
+#: than passed on as text (the text ``false`` is true).
+MISSPELT_LITERALS = {"true": "True", "false": "False", "none": "None", "null": "None"}
 
 
 def flag(help: str, **argparse_options: Any) -> dict[str, Any]:
     """A field's metadata: the help text of its flag (``(default X)`` is added for a field whose
     default is not None) and further :meth:`argparse.ArgumentParser.add_argument` options."""
     return {"help": help, "argparse": argparse_options}
+
+
+def parse_value(text: str) -> Any:
+    """A value as a command line gives it (``NAME=VALUE``'s VALUE): an int, a float, a list of
+    them for ``a,b,c``, else the text."""
+    def one(item: str) -> Any:
+        for kind in (int, float):
+            try:
+                return kind(item)
+            except ValueError:
+                pass
+        return item
+
+    return [one(item) for item in text.split(",")] if "," in text else one(text)
+
+
+class NameValues(argparse.Action):
+    """An argparse action collecting ``NAME=VALUE`` items (:func:`parse_value`) into a dict, the
+    flag repeated or not."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        items = dict(getattr(namespace, self.dest, None) or {})
+        for item in values:
+            name, sep, value = item.partition("=")
+            if not sep or not name:
+                parser.error(f"{option_string} takes NAME=VALUE items, got {item!r}")
+            items[name] = parse_value(value)
+        setattr(namespace, self.dest, items)
+
+
+def neuron_options_help() -> str:
+    """The help of ``--neuron-options``, from the parameters the registered neuron kinds declare
+    (a parameter that several kinds declare alike listed once, with their names)."""
+    def shown(default: Any) -> str:
+        return ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
+
+    taken: dict[tuple[str, str, str], list[str]] = {}
+    for kind in NEURONS.values():
+        for name, p in kind.params.items():
+            taken.setdefault((name, p.help, shown(p.default)), []).append(kind.name)
+    entries = "; ".join(f"{name} ({', '.join(kinds)}): {text}, default {default}"
+                        for (name, text, default), kinds in taken.items())
+    return f"parameters of a spiking actor's neuron kind, NAME=VALUE (a tuple as a,b,c), each at its default: {entries}"
 
 
 @dataclass
@@ -79,6 +130,10 @@ class TrainConfig:
     env: str = field(default="Hopper-v5", metadata=flag(
         "Gymnasium task id; mdcsan adds AntNoContactForces-v5, Ant-v5 observing no contact forces, as the paper's Ant",
         metavar="ID"))
+    env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=flag(
+        "keyword arguments of gymnasium.make for the task, KEY=VALUE each; VALUE is read as a Python literal "
+        "(0.5, True, None, (0.8, 2.0), 'text'), else as plain text (xml_file=walker2d.xml: Walker2d-v5 with the "
+        "paper's foot friction)", nargs="*", metavar="KEY=VALUE", type=str))
     actor: str = field(default="mdc-san", metadata=flag(f"actor network: {', '.join(ACTORS)}", choices=list(ACTORS)))
     seeds: list[int] = field(default_factory=lambda: [0],
                              metadata=flag("seeds, trained together (default 0)", nargs="+", metavar="S"))
@@ -107,11 +162,22 @@ class TrainConfig:
     coding: str | None = field(default=None, metadata=flag(
         f"input coding of a spiking actor: {', '.join(CODINGS)} (default: the actor's)", choices=list(CODINGS)))
     neuron: str | None = field(default=None, metadata=flag(
-        f"neuron of a spiking actor: {', '.join(NEURON_KINDS)} (default: the actor's)", choices=list(NEURON_KINDS)))
+        f"neuron kind of a spiking actor: {', '.join(NEURONS)}, or MODULE:ATTR, a NeuronKind of your own (default: "
+        "the actor's)", metavar="KIND"))
+    neuron_options: dict[str, Any] = field(default_factory=dict, metadata=flag(
+        neuron_options_help(), nargs="+", metavar="NAME=VALUE", action=NameValues))
+    surrogate: str | None = field(default=None, metadata=flag(
+        "surrogate gradient of a spiking actor's spikes: " + ", ".join(
+            f"{n} ({s.width_help} {s.default_width:g})" for n, s in SURROGATES.items())
+        + " (default: rect, the paper's Eq. 9)", choices=list(SURROGATES)))
+    surrogate_width: float | None = field(default=None, metadata=flag(
+        "the surrogate's width: rect's window, sigmoid's and atan's slope alpha (default: the surrogate's)",
+        metavar="W"))
     timesteps: int | None = field(default=None, metadata=flag("spike timesteps T of a spiking actor (default 5)",
                                                               metavar="T"))
     dn_theta: str | None = field(default=None, metadata=flag(
-        "theta.json from `mdcsan prelearn`: DN parameters to use instead of theta*", metavar="FILE"))
+        "theta.json from `mdcsan prelearn`: DN parameters to use instead of theta* (neurons with a theta: dn)",
+        metavar="FILE"))
     det_threshold: float | None = field(default=None, metadata=flag(
         "threshold of the pop-det coding's pseudo-neurons (default 1.0, ilc-san 0.999; PopSAN: 0.999)", metavar="X"))
     connections: str | None = field(default=None, metadata=flag(
@@ -167,6 +233,12 @@ class TrainConfig:
         f"minutes of compilation on first use; default: on for runs of at least {LONG_RUN_STEPS} steps)",
         action=argparse.BooleanOptionalAction))
 
+    def __post_init__(self) -> None:
+        # one form of the task's keyword arguments, the same before and after config.json: its lists
+        # as tuples (JSON reads tuples back as lists)
+        if isinstance(self.env_kwargs, dict):
+            self.env_kwargs = {k: _tuples(v) for k, v in self.env_kwargs.items()}
+
     def first_update_step(self) -> int:
         """Gradient updates are made at the steps after this one (``update_start``; default the
         end of the random phase)."""
@@ -194,15 +266,15 @@ class TrainConfig:
     def validate(self) -> None:
         """Raise :class:`UserError`, naming the setting as the caller gives it (:func:`spell`) and
         what to do, for settings that cannot run, or whose run would learn or report nothing."""
-        for name in ("actor", "algo", "log_std", "obs_norm", "protocol", "coding", "neuron", "connections", "readout",
-                     "pop_output", "precision"):
-            choices = FIELDS[name].metadata["argparse"]["choices"]
+        for name in ("actor", "algo", "log_std", "obs_norm", "protocol", "coding", "surrogate", "connections",
+                     "readout", "pop_output", "precision"):
+            choices = SETTINGS[name].metadata["argparse"]["choices"]
             if getattr(self, name) is not None and getattr(self, name) not in choices:
                 raise UserError(f"unknown {spell(name)} {getattr(self, name)!r}; "
                                 f"choose one of: {', '.join(choices)}")
         for name in ("total_steps", "eval_every", "eval_episodes", "batch_size", "buffer_size", "policy_delay",
                      "log_every", "update_every", "norm_every", "checkpoint_every", "det_threshold", "actor_lr",
-                     "critic_lr", "timesteps", "workers"):
+                     "critic_lr", "timesteps", "workers", "surrogate_width"):
             if getattr(self, name) is not None and getattr(self, name) <= 0:
                 raise UserError(f"{spell(name)} must be a positive number, got {getattr(self, name)}")
         for name in ("start_steps", "update_start", "expl_noise", "policy_noise", "noise_clip"):
@@ -221,23 +293,41 @@ class TrainConfig:
         for name, low, high in (("gamma", 0.0, 1.0), ("tau", 0.0, 1.0)):
             if not low <= getattr(self, name) <= high:
                 raise UserError(f"{spell(name)} must lie in [{low}, {high}], got {getattr(self, name)}")
+        check_env_kwargs(self.env_kwargs)
         try:
             torch.device(self.device)
         except RuntimeError:
             raise UserError(f"{spell('device')} {self.device!r} is not a device PyTorch knows; use cpu or "
                             "cuda") from None
-        if not issubclass(ACTORS[self.actor], SpikingActor) and any(getattr(self, k) is not None
-                                                                  for k in SPIKING_SETTINGS):
+        spiking = issubclass(ACTORS[self.actor], SpikingActor)
+        if not spiking and any(getattr(self, k) not in (None, {}) for k in SPIKING_SETTINGS):
             raise UserError(f"{', '.join(spell(k) for k in SPIKING_SETTINGS)} apply to spiking actors "
                             f"(mdc-san, lif-san, ilc-san), not to {self.actor}")
         if self.pop_output is not None and self.actor != "pop-dan":
             raise UserError(f"{spell('pop_output')} applies to pop-dan, not to {self.actor}")
         foreign = [k for k in ALGORITHM_SETTINGS if k not in ALGORITHMS[self.algo].settings
-                   and getattr(self, k) != FIELDS[k].default]
+                   and getattr(self, k) != SETTINGS[k].default]
         if foreign:
             takes = {k: [a for a, algorithm in ALGORITHMS.items() if k in algorithm.settings] for k in foreign}
             raise UserError("; ".join(f"{spell(k)} applies to {spell('algo')} {' or '.join(takes[k])}" for k in foreign)
                             + f", not to {self.algo}: leave {'it' if len(foreign) == 1 else 'them'} out")
+        if spiking:
+            self.validate_neuron()
+
+    def validate_neuron(self) -> None:
+        """Raise :class:`UserError` for a spiking actor's neuron kind that cannot be found, for
+        parameters (``neuron_options``) it does not take or refuses, and for a theta given twice."""
+        name = self.neuron or default_options(self.actor)["neuron"]
+        try:
+            kind = neuron_kind(name)
+        except ValueError as err:
+            raise UserError(f"{spell('neuron')}: {err}") from None
+        try:
+            kind.resolve(self.neuron_options)
+        except ValueError as err:
+            raise UserError(f"{spell('neuron_options')}: {err}") from None
+        if "theta" in self.neuron_options and self.dn_theta is not None:
+            raise UserError(f"{spell('dn_theta')} and theta in {spell('neuron_options')} both give theta: give one")
 
     def too_short(self) -> list[str]:
         """What makes ``total_steps`` too short for the other settings, each in a sentence that
@@ -270,14 +360,18 @@ class TrainConfig:
         for name in ACTOR_OPTION_FIELDS:
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
-        if self.dn_theta is not None:
+        opts.update(self.neuron_options)
+        kind = self.neuron or default_options(self.actor).get("neuron")
+        if self.dn_theta is not None and kind is not None and "theta" in neuron_kind(kind).params:
             from .analysis.clustering import load_theta
 
             opts["theta"] = list(load_theta(Path(self.dn_theta)))
         return opts
 
 
-FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+#: Every setting's dataclass field by name: its default, and in its metadata its flag's help and
+#: argparse options (:func:`flag`).
+SETTINGS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 
 
 #: Each setting's type annotation, resolved (e.g. ``int | None``, ``list[int]``).
@@ -293,7 +387,7 @@ def scalar_type(name: str) -> type:
 
 def flag_name(name: str) -> str:
     """The command-line flag of setting ``name``, e.g. ``--total-steps``."""
-    return FIELDS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
+    return SETTINGS[name].metadata["argparse"].get("flags", (f"--{name.replace('_', '-')}",))[0]
 
 
 #: How messages name a setting: ``"flag"`` (the command line's ``--eval-every``, the default) or
@@ -313,7 +407,7 @@ def spell(name: str, value: Any = _NO_VALUE) -> str:
         if value is _NO_VALUE:
             return name
         return f"{name}={str(value)!r}" if isinstance(value, Path) else f"{name}={value!r}"
-    flag = flag_name(name) if name in FIELDS else f"--{name.replace('_', '-')}"
+    flag = flag_name(name) if name in SETTINGS else f"--{name.replace('_', '-')}"
     return flag if value is _NO_VALUE or isinstance(value, bool) else f"{flag} {_as_typed(value)}"
 
 
@@ -342,10 +436,10 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
     and the default it stands for (``defaults`` override what the help shows, for a command with
     other defaults; ``helps`` replace a help text). A flag not given leaves no attribute on the
     parsed namespace (:func:`given_settings` collects the ones given)."""
-    shown = {f.name: f.default for f in FIELDS.values() if f.default is not dataclasses.MISSING}
+    shown = {f.name: f.default for f in SETTINGS.values() if f.default is not dataclasses.MISSING}
     shown.update(defaults or {})
-    for name in names or list(FIELDS):
-        meta = FIELDS[name].metadata
+    for name in names or list(SETTINGS):
+        meta = SETTINGS[name].metadata
         options = dict(meta["argparse"])
         flags = options.pop("flags", (flag_name(name),))
         text = (helps or {}).get(name, meta["help"])
@@ -356,23 +450,123 @@ def add_flags(parser: argparse.ArgumentParser, names: list[str] | None = None,
         if choices is not None:
             options.setdefault("metavar", "{" + ",".join(choices) + "}")
         if "action" not in options:
-            options["type"] = scalar_type(name)
+            options.setdefault("type", scalar_type(name))
         parser.add_argument(*flags, dest=name, help=text, default=argparse.SUPPRESS, **options)
 
 
 def _as_typed(value: Any) -> str:
     """A default as a user types or reads it on the command line: ``0 1 2`` for a list, ``on`` or
-    ``off`` for a switch."""
+    ``off`` for a switch, ``a=1 b=0.5,2`` for a dict."""
+    return " ".join(_typed_items(value))
+
+
+def _typed_items(value: Any) -> list[str]:
+    """:func:`_as_typed`'s words: one per list item or dict entry (a list in an entry as ``a,b``)."""
     if isinstance(value, bool):
-        return "on" if value else "off"
+        return ["on" if value else "off"]
     if isinstance(value, list | tuple):
-        return " ".join(str(v) for v in value)
-    return str(value)
+        return [str(v) for v in value]
+    if isinstance(value, dict):
+        return [f"{k}={','.join(map(str, v)) if isinstance(v, list | tuple) else v}" for k, v in value.items()]
+    return [str(value)]
 
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
-    """The settings a parsed command line gave (flags added by :func:`add_flags`)."""
-    return {k: v for k, v in vars(args).items() if k in FIELDS}
+    """The settings a parsed command line gave (flags added by :func:`add_flags`), the words of
+    ``--env-kwargs`` read into their keyword arguments (:func:`parse_env_kwargs`)."""
+    given = {k: v for k, v in vars(args).items() if k in SETTINGS}
+    if "env_kwargs" in given:
+        given["env_kwargs"] = parse_env_kwargs(given["env_kwargs"])
+    return given
+
+
+def parse_env_kwargs(words: Sequence[str]) -> dict[str, Any]:
+    """The keyword arguments of ``gymnasium.make`` that ``--env-kwargs`` words give, each
+    ``KEY=VALUE`` (:func:`read_env_value`), checked (:func:`check_env_kwargs`). Raises
+    :class:`UserError` naming the word: no ``=``, a KEY that is no Python name or given twice, a
+    misspelt literal."""
+    kwargs: dict[str, Any] = {}
+    for word in words:
+        key, eq, text = word.partition("=")
+        if not eq or not key.isidentifier():
+            raise UserError(f"{spell('env_kwargs')} takes KEY=VALUE words, KEY a Python name, got {word!r}: e.g. "
+                            f"{spell('env_kwargs')} xml_file=walker2d.xml reset_noise_scale=0.01")
+        if key in kwargs:
+            raise UserError(f"{spell('env_kwargs')} gives {key} twice ({key}={env_value_word(kwargs[key])} and "
+                            f"{word}): give it once")
+        kwargs[key] = read_env_value(key, text)
+    check_env_kwargs(kwargs)
+    return kwargs
+
+
+def read_env_value(key: str, text: str) -> Any:
+    """The value of ``--env-kwargs KEY=TEXT``: ``TEXT`` read as a Python literal
+    (``ast.literal_eval``: ``0.5``, ``True``, ``None``, ``(0.8, 2.0)``, ``'text'``), else ``TEXT``
+    itself, so that a file name needs no quotes (``walker2d.xml``). ``true``, ``false``, ``none``
+    and ``null`` in any case but Python's are refused (:data:`MISSPELT_LITERALS`): as text they
+    would pass for true."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        pass
+    literal = MISSPELT_LITERALS.get(text.strip().lower())
+    if literal is not None:
+        raise UserError(f"{spell('env_kwargs')} {key}={text}: write {literal} (Python's spelling), or "
+                        f"{key}='{text}' for the text")
+    return text
+
+
+def env_value_word(value: Any) -> str:
+    """``value`` as ``--env-kwargs KEY=VALUE`` writes it, read back by :func:`read_env_value` as
+    itself: text that reads as itself plain (``walker2d.xml``), anything else as Python writes it
+    (``0.5``, ``'1'``, ``(0.8, 2.0)``)."""
+    if isinstance(value, str) and value:
+        try:
+            if read_env_value("", value) == value:
+                return value
+        except UserError:
+            pass
+    return repr(value)
+
+
+def env_kwargs_words(kwargs: Mapping[str, Any]) -> list[str]:
+    """The ``--env-kwargs`` words giving ``kwargs`` (:func:`env_value_word`), in their order."""
+    return [f"{key}={env_value_word(value)}" for key, value in kwargs.items()]
+
+
+def check_env_kwargs(kwargs: Any) -> None:
+    """Raise :class:`UserError` unless ``kwargs`` (``env_kwargs``) is a table of Python names to
+    values that config.json records as they are: None, booleans, numbers, text, and tuples, lists
+    and tables (text keys) of these. What the task makes of them is checked where it is made
+    (:func:`mdcsan.envs.check_task`)."""
+    if not isinstance(kwargs, dict):
+        raise UserError(f"{spell('env_kwargs')} must be a dict of keyword arguments of gymnasium.make, got "
+                        f"{kwargs!r}")
+    for key, value in kwargs.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise UserError(f"{spell('env_kwargs')}: {key!r} is not a keyword (a Python name)")
+        if not _recordable(value):
+            raise UserError(f"{spell('env_kwargs')}: {key}={value!r} cannot be recorded in config.json; give "
+                            "None, a boolean, a number, text, or a tuple, list or dict of these")
+
+
+def _recordable(value: Any) -> bool:
+    if value is None or isinstance(value, bool | int | float | str):
+        return True
+    if isinstance(value, tuple | list):
+        return all(_recordable(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _recordable(v) for k, v in value.items())
+    return False
+
+
+def _tuples(value: Any) -> Any:
+    """``value`` with every list, also inside tuples and dicts, a tuple."""
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
 
 
 def from_record(record: dict[str, Any]) -> TrainConfig:
@@ -380,9 +574,9 @@ def from_record(record: dict[str, Any]) -> TrainConfig:
     ignored, and settings added since the record was written count at the values such a run had
     (:data:`RECORD_DEFAULTS`; an actor's option, :data:`~mdcsan.actors.RECORDED_BEFORE`; else the
     defaults)."""
-    settings = {k: v for k, v in record.items() if k in FIELDS}
+    settings = {k: v for k, v in record.items() if k in SETTINGS}
     before = RECORDED_BEFORE.get(settings.get("actor", TrainConfig.actor), {})
-    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in before.items() if k in FIELDS}, **settings})
+    return TrainConfig(**{**RECORD_DEFAULTS, **{k: v for k, v in before.items() if k in SETTINGS}, **settings})
 
 
 def read_record(run_dir: Path, required: Sequence[str] = ()) -> dict[str, Any]:
@@ -415,13 +609,23 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
     """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
     :data:`RESUMABLE_CHANGES`; a :data:`MACHINE_SETTINGS` that ``new`` leaves to the machine
     matches whatever ``stored`` chose; an actor option left unset, None, is the actor's default, so
-    ``--coding pop`` matches an mdc-san run that gave no coding)."""
+    ``--coding pop`` matches an mdc-san run that gave no coding, and a setting both leave unset
+    matches; the neuron kind's parameters compare at their values, given or defaults)."""
     def value(cfg: TrainConfig, name: str) -> Any:
         given = getattr(cfg, name)
-        return default_options(cfg.actor).get(name) if given is None and name in ACTOR_OPTION_FIELDS else given
+        spiking = issubclass(ACTORS[cfg.actor], SpikingActor)
+        if name == "neuron_options" and spiking:  # the kind's parameters, given or at their defaults
+            try:
+                return neuron_kind(cfg.neuron or default_options(cfg.actor)["neuron"]).resolve(given)
+            except ValueError:  # validate() says what is wrong
+                return given
+        if given is None and name in ACTOR_OPTION_FIELDS:
+            return default_options(cfg.actor, cfg.neuron, cfg.surrogate if spiking else None).get(name)
+        return given
 
-    return [k for k in FIELDS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
-            and not (k in MACHINE_SETTINGS and getattr(new, k) is None)]
+    return [k for k in SETTINGS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
+            and not (k in MACHINE_SETTINGS and getattr(new, k) is None)
+            and not (getattr(stored, k) is None and getattr(new, k) is None)]
 
 
 def machine_settings(cfg: TrainConfig, cores: int | None = None,
@@ -510,15 +714,17 @@ def train_flags(cfg: TrainConfig, names: Sequence[str] | None = None) -> list[st
                                    protocol=None)
     always = ("env", "actor", "seeds", "total_steps", "device")
     flags: list[str] = []
-    for name in FIELDS if names is None else names:
+    for name in SETTINGS if names is None else names:
         value = getattr(cfg, name)
         if value is None or (name not in always and value == getattr(baseline, name)):
             continue
         flag = flag_name(name)
         if isinstance(value, bool):  # --tensorboard, --no-progress, --fused; --no-fused for fused False
             flags.append(flag if value or flag.startswith("--no-") else f"--no-{flag.removeprefix('--')}")
-        elif isinstance(value, list):
-            flags += [flag, *map(str, value)]
+        elif name == "env_kwargs":
+            flags += [flag, *env_kwargs_words(value)]
+        elif isinstance(value, list | dict):
+            flags += [flag, *_typed_items(value)]
         else:
             flags += [flag, str(value)]
     return flags

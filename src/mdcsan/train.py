@@ -34,8 +34,8 @@ from .algorithms import ALGORITHMS
 from .checkpoint import Checkpointer, read_checkpoint, rng_state, set_rng_state
 from .collect import ActingStep, Collector, NonFiniteError
 from .config import (
-    FIELDS,
     RESUMABLE_CHANGES,
+    SETTINGS,
     TrainConfig,
     add_flags,
     flag_name,
@@ -101,7 +101,7 @@ class Trainer:
         self.logs = RunLogs(self.run_dir, cfg.seeds, cfg.tensorboard, ALGORITHMS[cfg.algo].metrics)
         self.collect = Collector(cfg, self.device, self.checkpoints.after_failure)
         self.norm, self.replay, spec = self.collect.norm, self.collect.replay, self.collect.spec
-        self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed)
+        self.evaluator = Evaluator(cfg.env, e, cfg.eval_episodes, cfg.eval_seed, env_kwargs=cfg.env_kwargs)
         try:
             self.actor = make_actor(cfg.actor, spec.obs_dim, spec.act_dim, 1.0, cfg.seeds,
                                     **cfg.actor_options()).to(self.device)
@@ -399,7 +399,7 @@ def train_folder(given: dict[str, Any], run_dir: Path | None = None, resume: Pat
         # checked here, before any process starts: a worker would find a bad task only after the
         # run folder was made
         layout.validate()
-        check_task(layout.env)
+        check_task(layout.env, layout.env_kwargs)
         if resume is None:
             clear_run_dir(folder, force)
         return run_workers(layout, folder, notes), folder
@@ -445,9 +445,9 @@ def train_run(config: TrainConfig | None = None, run_dir: str | Path | None = No
         TrainingStopped: SIGINT (Ctrl-C, a notebook's interrupt) or SIGTERM stopped the run; it
             finished the step and wrote a checkpoint first.
     """
-    unknown = sorted(set(settings) - set(FIELDS))
+    unknown = sorted(set(settings) - set(SETTINGS))
     if unknown:
-        raise UserError(f"unknown settings {unknown}; the settings are TrainConfig's fields: {', '.join(FIELDS)}")
+        raise UserError(f"unknown settings {unknown}; the settings are TrainConfig's fields: {', '.join(SETTINGS)}")
     if config is not None and resume is not None:
         raise UserError("resume continues a run with its own settings: give the changes as keywords, not a config")
     # a config gives the fields it sets apart from the defaults, so that a --protocol preset fills the rest

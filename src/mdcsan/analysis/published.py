@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..envs import VARIANTS
-from ..neurons import THETA_STAR
+from ..neurons import THETA_STAR, neuron_kind
 
 
 @dataclass(frozen=True)
@@ -96,13 +96,25 @@ class Ordering:
     varies: tuple[str, ...] | None = None
 
     def pairs(self, hi: Mapping[str, Any], lo: Mapping[str, Any]) -> bool:
-        """Whether rows ``hi`` and ``lo`` are a pair this claim compares."""
+        """Whether rows ``hi`` and ``lo`` are a pair this claim compares (where ``neuron`` varies,
+        the parameters of either neuron kind vary with it)."""
         if not (self.higher.matches(hi) and self.lower.matches(lo)):
             return False
         if self.varies is None:
             return True
         a, b = hi.get("options", {}), lo.get("options", {})
-        return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in self.varies)
+        varies = set(self.varies)
+        if "neuron" in varies:
+            varies |= neuron_parameters(a.get("neuron")) | neuron_parameters(b.get("neuron"))
+        return all(a.get(k) == b.get(k) for k in set(a) | set(b) if k not in varies)
+
+
+def neuron_parameters(name: str | None) -> set[str]:
+    """The parameters the neuron kind ``name`` declares (none for a kind not found here)."""
+    try:
+        return set(neuron_kind(name).params) if name is not None else set()
+    except ValueError:
+        return set()
 
 
 @dataclass(frozen=True)
@@ -189,15 +201,16 @@ def task_family(task: str) -> str:
 
 def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For every table row of ours (``make_report``'s rows) of a configuration as published
-    (:data:`AS_PUBLISHED`) whose actor has a published number on its task, the row's numbers beside
-    each :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
+    (:data:`AS_PUBLISHED`) whose actor has a published number on its task (the family of its
+    Gymnasium id ``env``, whatever keyword arguments made it), the row's numbers beside each
+    :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
     ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``, ``final_ci_low``,
     ``final_ci_high``, ``final_step_max``, and one per source, its :attr:`PublishedTable.source`."""
     out = []
     for row in rows:
         if not AS_PUBLISHED.get(row["actor"], Side(row["actor"])).matches(row):
             continue
-        family = task_family(row["task"])
+        family = task_family(row["env"])
         published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan) for t in PUBLISHED}
         if all(math.isnan(v) for v in published.values()):
             continue

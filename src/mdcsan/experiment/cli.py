@@ -29,8 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         epilog="Shipped grids (the paper's protocol: seeds 0-9, 1M steps, evaluation every 10k steps over 10 "
         "episodes, 10k random start steps): " + "; ".join(shipped) + ". A grid file is TOML: tasks = [...], "
         "actors = [...], optional algos = [...] (td3, ddpg, sac; default td3), codings = [...] and neurons = [...] "
-        "(spiking actors only) and pop_outputs = [...] (pop-dan only), and a [train] table "
-        "of other `mdcsan train` settings (seeds, total_steps, eval_every, ...).")
+        "(spiking actors only) and pop_outputs = [...] (pop-dan only), a [train] table of other `mdcsan train` "
+        "settings (seeds, total_steps, eval_every, ...), and per task an optional [env_kwargs.\"TASK\"] table of its "
+        "keyword arguments of gymnasium.make (--env-kwargs; its run folders are named NAME_kw-ID).")
     p.add_argument("grid", metavar="GRID", help=f"grid TOML file, or a shipped grid: {', '.join(shipped_grids())}")
     p.add_argument("--total-steps", type=int, metavar="N",
                    help="steps per seed instead of the grid's, more than its random start steps (10000 in the "
@@ -52,8 +53,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "as a task of a Ray cluster, concurrently (the ray extra: pip install -e '.[ray]' in the "
                    "checkout; the runs folder must be on storage every node sees)")
     p.add_argument("--address", metavar="ADDRESS",
-                   help="with --backend ray: the Ray cluster to connect to (default: RAY_ADDRESS, else a new local "
-                   "Ray instance)")
+                   help="with --backend ray: the Ray cluster to connect to, HOST:PORT of its head, or auto for the "
+                   "one `ray start` started on this machine (default: RAY_ADDRESS, else a new local Ray instance)")
     p.add_argument("--cpus-per-task", type=int, default=1, metavar="N",
                    help="with --backend ray: CPUs each configuration asks for (default 1); cuda ones also get a GPU")
     p.set_defaults(func=run)
