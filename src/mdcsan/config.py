@@ -48,6 +48,10 @@ ACTOR_OPTION_FIELDS = ("coding", "neuron", "timesteps", "surrogate", "surrogate_
 #: Settings whose default (None) leaves the choice to the machine; a run records what was chosen,
 #: and a wish left to the machine matches any recorded choice.
 MACHINE_SETTINGS = ("precision", "workers")
+#: Settings whose default follows another one (the neuron kind's parameters its kind, the
+#: surrogate's width its surrogate): left unset on both sides of a resume they follow it, so that
+#: changing the kind or the surrogate is told once, as itself.
+FOLLOWING_SETTINGS = ("neuron_options", "surrogate_width")
 #: Settings first recorded with a default other than today's: a record without them ran with these.
 #: ``obs_norm`` was ``clip`` before it was a flag; every run trained in one process before ``workers``.
 RECORD_DEFAULTS: dict[str, Any] = {"obs_norm": "clip", "workers": 1}
@@ -591,8 +595,8 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
     """The settings in which ``new`` differs from ``stored`` that a resume may not change (all but
     :data:`RESUMABLE_CHANGES`; a :data:`MACHINE_SETTINGS` that ``new`` leaves to the machine
     matches whatever ``stored`` chose; an actor option left unset, None, is the actor's default, so
-    ``--coding pop`` matches an mdc-san run that gave no coding, and a setting both leave unset
-    matches; the neuron kind's parameters compare at their values, given or defaults)."""
+    ``--coding pop`` matches an mdc-san run that gave no coding; the neuron kind's parameters compare
+    at their values, given or defaults, and a :data:`FOLLOWING_SETTINGS` both leave unset matches)."""
     def value(cfg: TrainConfig, name: str) -> Any:
         given = getattr(cfg, name)
         spiking = issubclass(ACTORS[cfg.actor], SpikingActor)
@@ -605,9 +609,12 @@ def changed_settings(stored: TrainConfig, new: TrainConfig) -> list[str]:
             return default_options(cfg.actor, cfg.neuron, cfg.surrogate if spiking else None).get(name)
         return given
 
+    def unset(cfg: TrainConfig, name: str) -> bool:
+        return getattr(cfg, name) in (None, {})
+
     return [k for k in SETTINGS if k not in RESUMABLE_CHANGES and value(stored, k) != value(new, k)
             and not (k in MACHINE_SETTINGS and getattr(new, k) is None)
-            and not (getattr(stored, k) is None and getattr(new, k) is None)]
+            and not (k in FOLLOWING_SETTINGS and unset(stored, k) and unset(new, k))]
 
 
 def machine_settings(cfg: TrainConfig, cores: int | None = None,
