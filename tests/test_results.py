@@ -106,8 +106,8 @@ def test_a_cell_trained_with_a_learned_theta_is_named_by_its_values():
 
 #: Settings added after these runs were published: a record without them ran with their defaults
 #: (the paper's rect surrogate, the neuron kind's own parameters, the task's own keyword
-#: arguments), which `from_record` reads in.
-LATER_SETTINGS = {"surrogate", "surrogate_width", "neuron_options", "env_kwargs"}
+#: arguments, TD3 and so no log-std head), which `from_record` reads in.
+LATER_SETTINGS = {"surrogate", "surrogate_width", "neuron_options", "env_kwargs", "algo", "log_std"}
 
 
 def test_every_record_of_mdcsan_train_holds_its_full_settings():
