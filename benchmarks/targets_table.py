@@ -134,10 +134,11 @@ def figures(path: str) -> dict[tuple[Target, str], Figure]:
 
 
 def row_keys(runs: list[dict[tuple[Target, str], Figure]]) -> list[tuple[Target, str]]:
-    """Every target once per precision it was measured in (in the order of TARGETS), or once with
-    no precision where no run measured it."""
+    """Every target of the algorithms the runs measured, once per precision it was measured in (in
+    the order of TARGETS), or once with no precision where no run measured it."""
+    algos = {k[0].algo for run in runs for k in run} or {t.algo for t in TARGETS}
     keys = []
-    for target in TARGETS:
+    for target in (t for t in TARGETS if t.algo in algos):
         seen = [k for run in runs for k in run if k[0] == target]
         keys += list(dict.fromkeys(seen)) or [(target, "")]
     return keys
