@@ -336,10 +336,11 @@ def test_seeds_per_run_splits_configurations_into_seed_blocks(tmp_path, capsys):
 
 
 def test_a_learned_theta_names_a_folder_of_its_own_by_its_values(tmp_path, monkeypatch):
-    """`dn_theta` in [train] adds `_theta-ID` to the spiking configurations' names, ID from the
-    file's four values, never its path: another file of the same values gives the same name, other
-    values another; theta*'s and the other actors' names do not change; a block names its seeds after
-    it; a missing file is refused, naming the grid."""
+    """`dn_theta` in [train] adds `_theta-ID` to the names of the configurations with dynamic
+    neurons (the ones it applies to), ID from the file's four values, never its path: another file
+    of the same values gives the same name, other values another; theta*'s, LIF's and the other
+    actors' names do not change; a block names its seeds after it; a missing file is refused, naming
+    the grid."""
     monkeypatch.chdir(tmp_path)
     for name, theta in (("a.json", [-0.2, 0.5, 0.03, 0.1]), ("b/theta.json", [-0.2, 0.5, 0.03, 0.1]),
                         ("c.json", [-0.2, 0.5, 0.03, 0.11])):
@@ -356,8 +357,8 @@ def test_a_learned_theta_names_a_folder_of_its_own_by_its_values(tmp_path, monke
     learned = names("a.json")
     ident = theta_id([-0.2, 0.5, 0.03, 0.1])
     assert re.fullmatch(r"[0-9a-f]{8}", ident)
-    assert learned == ["Hopper-v5_dan", f"Hopper-v5_mdc-san_pop_dn_theta-{ident}",
-                       f"Hopper-v5_mdc-san_pop_lif_theta-{ident}"]
+    # LIF neurons have no theta: the file does not apply to them, their cell is LIF's own
+    assert learned == ["Hopper-v5_dan", f"Hopper-v5_mdc-san_pop_dn_theta-{ident}", "Hopper-v5_mdc-san_pop_lif"]
     assert names("b/theta.json") == learned
     assert names(str(tmp_path / "a.json")) == learned
     assert names("c.json")[1] == f"Hopper-v5_mdc-san_pop_dn_theta-{theta_id([-0.2, 0.5, 0.03, 0.11])}" != learned[1]

@@ -365,12 +365,21 @@ class TrainConfig:
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
         opts.update(self.neuron_options)
-        kind = self.neuron or default_options(self.actor).get("neuron")
-        if self.dn_theta is not None and kind is not None and "theta" in neuron_kind(kind).params:
+        theta_file = self.applied_dn_theta()
+        if theta_file is not None:
             from .analysis.clustering import load_theta
 
-            opts["theta"] = list(load_theta(Path(self.dn_theta)))
+            opts["theta"] = list(load_theta(Path(theta_file)))
         return opts
+
+    def applied_dn_theta(self) -> str | None:
+        """``dn_theta`` where the run's neuron kind has the parameters theta (the dynamic neurons);
+        None where it has none (``lif``, ``plif``, a deep actor: the file does not apply, so a grid
+        can give it to every neuron of its list) or no file is given."""
+        kind = self.neuron or default_options(self.actor).get("neuron")
+        if self.dn_theta is None or kind is None or "theta" not in neuron_kind(kind).params:
+            return None
+        return self.dn_theta
 
 
 #: Every setting's dataclass field by name: its default, and in its metadata its flag's help and

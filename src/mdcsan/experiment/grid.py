@@ -152,10 +152,11 @@ def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     defaults = default_options(cfg.actor)
     if issubclass(ACTORS[cfg.actor], SpikingActor):
         parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
-        if cfg.dn_theta is not None:
+        theta_file = cfg.applied_dn_theta()
+        if theta_file is not None:
             from ..analysis.clustering import load_theta  # scikit-learn and matplotlib: only when a name needs it
 
-            parts.append(f"theta-{theta_id(load_theta(Path(cfg.dn_theta)) if theta is None else theta)}")
+            parts.append(f"theta-{theta_id(load_theta(Path(theta_file)) if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
     if cfg.algo != TrainConfig.algo:
