@@ -359,6 +359,7 @@ def test_a_learned_theta_names_a_folder_of_its_own_by_its_values(tmp_path, monke
     assert re.fullmatch(r"[0-9a-f]{8}", ident)
     # LIF neurons have no theta: the file does not apply to them, their cell is LIF's own
     assert learned == ["Hopper-v5_dan", f"Hopper-v5_mdc-san_pop_dn_theta-{ident}", "Hopper-v5_mdc-san_pop_lif"]
+    assert [c.train.dn_theta for c in expand_grid(load_grid(path))] == [None, "a.json", None]
     assert names("b/theta.json") == learned
     assert names(str(tmp_path / "a.json")) == learned
     assert names("c.json")[1] == f"Hopper-v5_mdc-san_pop_dn_theta-{theta_id([-0.2, 0.5, 0.03, 0.11])}" != learned[1]

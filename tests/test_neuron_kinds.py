@@ -106,6 +106,9 @@ def test_a_kinds_parameters_are_settings_flags_checks_and_actor_options():
             ({"neuron": "izhikevich"}, "--neuron: unknown neuron 'izhikevich'; allowed: dn, lif"),
             ({"neuron": "dn", "dn_theta": "theta.json", "neuron_options": {"theta": [0, 0, 0, 0]}},
              "--dn-theta and theta in --neuron-options both give theta"),
+            ({"neuron": "lif", "dn_theta": "theta.json"},
+             "--dn-theta gives the dynamic neurons' theta; lif neurons have none: leave it out, or train --neuron dn"),
+            ({"actor": "lif-san", "dn_theta": "theta.json"}, "lif neurons have none"),
             ({"surrogate": "tanh"}, "unknown --surrogate 'tanh'; choose one of: rect, sigmoid, atan"),
             ({"surrogate_width": -1.0}, "--surrogate-width must be a positive number"),
             ({"actor": "dan", "neuron_options": {"current_decay": 0.4}}, "apply to spiking actors")):

@@ -332,6 +332,9 @@ class TrainConfig:
             raise UserError(f"{spell('neuron_options')}: {err}") from None
         if "theta" in self.neuron_options and self.dn_theta is not None:
             raise UserError(f"{spell('dn_theta')} and theta in {spell('neuron_options')} both give theta: give one")
+        if self.dn_theta is not None and "theta" not in kind.params:
+            raise UserError(f"{spell('dn_theta')} gives the dynamic neurons' theta; {name} neurons have none: "
+                            f"leave it out, or train {spell('neuron')} dn")
 
     def too_short(self) -> list[str]:
         """What makes ``total_steps`` too short for the other settings, each in a sentence that
@@ -365,21 +368,11 @@ class TrainConfig:
             if getattr(self, name) is not None:
                 opts[name] = getattr(self, name)
         opts.update(self.neuron_options)
-        theta_file = self.applied_dn_theta()
-        if theta_file is not None:
+        if self.dn_theta is not None:
             from .analysis.clustering import load_theta
 
-            opts["theta"] = list(load_theta(Path(theta_file)))
+            opts["theta"] = list(load_theta(Path(self.dn_theta)))
         return opts
-
-    def applied_dn_theta(self) -> str | None:
-        """``dn_theta`` where the run's neuron kind has the parameters theta (the dynamic neurons);
-        None where it has none (``lif``, ``plif``, a deep actor: the file does not apply, so a grid
-        can give it to every neuron of its list) or no file is given."""
-        kind = self.neuron or default_options(self.actor).get("neuron")
-        if self.dn_theta is None or kind is None or "theta" not in neuron_kind(kind).params:
-            return None
-        return self.dn_theta
 
 
 #: Every setting's dataclass field by name: its default, and in its metadata its flag's help and

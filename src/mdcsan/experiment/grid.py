@@ -109,10 +109,13 @@ def expand_grid(grid: dict[str, Any]) -> list[Configuration]:
                 own = {k: v for k, v in settings.items()
                        if k not in ALGORITHM_SETTINGS or k in ALGORITHMS[algo].settings}
                 for coding, neuron, pop_output in axes:
+                    # dn_theta sets the dynamic neurons' theta: of a grid's neurons, those that have it take it
+                    given = own if neuron is None or "theta" in neuron_kind(neuron).params else {
+                        k: v for k, v in own.items() if k != "dn_theta"}
                     cfg = TrainConfig(**with_protocol({
                         "env": task, "env_kwargs": copy.deepcopy(task_kwargs.get(task, {})), "actor": actor,
                         "algo": algo, "coding": coding, "neuron": neuron, "pop_output": pop_output,
-                        **copy.deepcopy(own)}))
+                        **copy.deepcopy(given)}))
                     try:
                         name = run_name(cfg)
                     except UserError as err:
@@ -152,11 +155,10 @@ def run_name(cfg: TrainConfig, theta: Sequence[float] | None = None) -> str:
     defaults = default_options(cfg.actor)
     if issubclass(ACTORS[cfg.actor], SpikingActor):
         parts += [cfg.coding or defaults["coding"], cfg.neuron or defaults["neuron"]]
-        theta_file = cfg.applied_dn_theta()
-        if theta_file is not None:
+        if cfg.dn_theta is not None:
             from ..analysis.clustering import load_theta  # scikit-learn and matplotlib: only when a name needs it
 
-            parts.append(f"theta-{theta_id(load_theta(Path(theta_file)) if theta is None else theta)}")
+            parts.append(f"theta-{theta_id(load_theta(Path(cfg.dn_theta)) if theta is None else theta)}")
     if cfg.actor == "pop-dan":
         parts.append(cfg.pop_output or defaults["pop_output"])
     if cfg.algo != TrainConfig.algo:
