@@ -75,6 +75,12 @@ def test_short_run_writes_complete_folder(tmp_path, capsys, env_id, actor):
     saved = [float(r[k]) for r in evals if r["step"] == "240" for k in ("return_mean", "return_std", "length_mean")]
     again = mdcsan.evaluate.evaluate_run(run_dir)
     assert [again[s][k] for s in (3, 5) for k in ("return_mean", "return_std", "length_mean")] == saved
+    # each policy file says which evaluation it is; a folder cut before it says so rather than compare
+    assert policy.step == 240
+    lines = (run_dir / "evaluations.csv").read_text().splitlines()
+    (run_dir / "evaluations.csv").write_text("\n".join(line for line in lines if line.split(",")[1] != "240") + "\n")
+    assert main(["eval", str(run_dir), "--episodes", "2"]) == 0
+    assert capsys.readouterr().out.endswith("has no row for the policies of seeds 3 (step 240), 5 (step 240)\n")
 
 
 def test_same_command_twice_gives_identical_evaluations(tmp_path):

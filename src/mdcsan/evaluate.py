@@ -24,7 +24,7 @@ from .config import add_flags, env_kwargs_words, from_record, given_settings, re
 from .envs import check_task, make_env, to_bounds
 from .errors import UserError
 from .replay import RunningNorm
-from .runs import Policy, last_evaluations, load_policy, policy_seeds
+from .runs import Policy, evaluation_rows, last_evaluations, load_policy, policy_seeds
 from .torch_ops import compile_static
 
 #: ``act(obs [E, n, obs_dim], active [E, n]) -> actions [E, n, act_dim]`` in the task's bounds.
@@ -195,21 +195,29 @@ def evaluate_run(run_dir: Path, episodes: int | None = None, seeds: list[int] | 
 
 
 def against_recorded(run_dir: Path, results: Mapping[int, Mapping[str, float]]) -> str:
-    """A line comparing ``results`` (of :func:`evaluate_run` with the run's own protocol) with each
-    seed's last row of ``evaluations.csv``: equal to the bit, or the largest relative difference."""
-    recorded = last_evaluations(run_dir)
-    seeds = [s for s in results if s in recorded]
-    if not seeds:
+    """A line comparing ``results`` (of :func:`evaluate_run` with the run's own protocol) with the
+    rows of ``evaluations.csv`` at the steps its policies were written (each seed's last row for
+    policy files that do not record their step): equal to the bit, or the largest relative
+    difference."""
+    rows, last = evaluation_rows(run_dir), last_evaluations(run_dir)
+    steps = {s: load_policy(run_dir, s).step for s in results}
+    unrecorded = sorted(f"{s} (step {step})" for s, step in steps.items() if step is not None and (s, step) not in rows)
+    if unrecorded:
+        return f"{run_dir}'s evaluations.csv has no row for the policies of seeds {', '.join(unrecorded)}"
+    recorded = {s: rows[s, step] if step is not None else last[s] for s, step in steps.items()
+                if step is not None or s in last}
+    if not recorded:
         return f"{run_dir} records no evaluation of these seeds to compare with"
-    steps = sorted({recorded[s]["step"] for s in seeds})
     keys = ("return_mean", "return_std", "length_mean")
-    diffs = [abs(results[s][k] - float(recorded[s][k])) / max(abs(float(recorded[s][k])), 1e-12)
-             for s in seeds for k in keys]
-    where = f"evaluations.csv at step {', '.join(steps)}"
+    diffs = [abs(results[s][k] - float(row[k])) / max(abs(float(row[k])), 1e-12)
+             for s, row in recorded.items() for k in keys]
+    where = f"evaluations.csv at step {', '.join(sorted({row['step'] for row in recorded.values()}, key=int))}"
     if max(diffs) == 0:
         return f"the same returns, standard deviations and lengths as {where}, to the bit"
-    return (f"differs from {where} by up to {max(diffs):.2g} relative (another kind of CPU or PyTorch than the "
-            "run's, a random input coding, or policies newer than that row)")
+    reasons = "another kind of CPU or PyTorch than the run's, or a random input coding"
+    if None in steps.values():
+        reasons += ", or policies newer than that row"
+    return f"differs from {where} by up to {max(diffs):.2g} relative ({reasons})"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

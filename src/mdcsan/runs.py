@@ -341,14 +341,19 @@ def policy_path(run_dir: Path, seed: int) -> Path:
     return Path(run_dir) / "policies" / f"seed_{seed}.pt"
 
 
+def evaluation_rows(run_dir: Path) -> dict[tuple[int, int], dict[str, str]]:
+    """The rows of ``run_dir``'s ``evaluations.csv`` (:data:`EVAL_FIELDS`) by (seed, step), in the
+    file's order (empty without the file)."""
+    path = Path(run_dir) / "evaluations.csv"
+    return {(int(row["seed"]), int(row["step"])): row for row in (read_csv(path) if path.is_file() else [])}
+
+
 def last_evaluations(run_dir: Path) -> dict[int, dict[str, str]]:
     """Each seed's last row of ``run_dir``'s ``evaluations.csv`` (:data:`EVAL_FIELDS`): the
     evaluation its policy file was written at (empty without the file)."""
-    path = Path(run_dir) / "evaluations.csv"
     last: dict[int, dict[str, str]] = {}
-    for row in read_csv(path) if path.is_file() else []:
-        seed = int(row["seed"])
-        if seed not in last or int(row["step"]) >= int(last[seed]["step"]):
+    for (seed, step), row in evaluation_rows(run_dir).items():
+        if seed not in last or step >= int(last[seed]["step"]):
             last[seed] = row
     return last
 
@@ -359,9 +364,11 @@ def last_eval_steps(run_dir: Path) -> dict[int, int]:
 
 
 def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
-                act_high: np.ndarray, env_id: str, clip: float, eps: float, obs_norm: str = "clip") -> None:
+                act_high: np.ndarray, env_id: str, clip: float, eps: float, obs_norm: str = "clip",
+                step: int | None = None) -> None:
     """Write one seed's deployable policy (``actor`` must have one member); ``obs_norm`` is the
-    run's observation normalisation (:data:`~mdcsan.replay.OBS_NORMS`)."""
+    run's observation normalisation (:data:`~mdcsan.replay.OBS_NORMS`), ``step`` the training step
+    of the evaluation it is written at (None where it was not trained here: an imported policy)."""
     if actor.n_seeds != 1:
         raise ValueError("save_policy needs a one-seed actor; use actors.select_member first")
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -372,7 +379,7 @@ def save_policy(path: Path, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndar
         "obs_var": torch.as_tensor(obs_var, dtype=torch.float64),
         "act_low": torch.as_tensor(act_low, dtype=torch.float64),
         "act_high": torch.as_tensor(act_high, dtype=torch.float64),
-        "clip": float(clip), "eps": float(eps), "obs_norm": obs_norm}, path)
+        "clip": float(clip), "eps": float(eps), "obs_norm": obs_norm, "step": step}, path)
 
 
 class Policy:
@@ -384,14 +391,16 @@ class Policy:
     input spikes (``pop-poi``, ``pop-uni``, ``poi``) draws them from the policy's own generator,
     seeded with its ``seed``: a freshly loaded policy acts the same on the same observations.
     ``obs_mean`` and ``obs_var`` are the run's observation statistics as it kept them (float64),
-    from which ``mdcsan eval`` normalises exactly as training did.
+    from which ``mdcsan eval`` normalises exactly as training did. ``step`` is the training step
+    of the evaluation the policy was written at: its row of ``evaluations.csv`` (None for an
+    imported policy, and for policy files written before it was recorded).
     """
 
     def __init__(self, actor: Actor, obs_mean: np.ndarray, obs_var: np.ndarray, act_low: np.ndarray,
                  act_high: np.ndarray, env_id: str, seed: int, clip: float, eps: float,
-                 obs_norm: str = "clip") -> None:
+                 obs_norm: str = "clip", step: int | None = None) -> None:
         self.actor = actor.eval()
-        self.env_id, self.seed = env_id, seed
+        self.env_id, self.seed, self.step = env_id, seed, step
         self.obs_dim, self.act_dim = actor.obs_dim, actor.act_dim
         #: the observation statistics as the run kept them, ``[obs_dim]`` float64
         self.obs_mean, self.obs_var = np.asarray(obs_mean, dtype=np.float64), np.asarray(obs_var, dtype=np.float64)
@@ -436,7 +445,7 @@ def _load_policy_file(path: Path) -> Policy:
     actor.load_state_dict(data["state_dict"])
     return Policy(actor, data["obs_mean"].numpy(), data["obs_var"].numpy(), data["act_low"].numpy(),
                   data["act_high"].numpy(), data["env"], int(data["seed"]), data["clip"], data["eps"],
-                  data.get("obs_norm", "clip"))
+                  data.get("obs_norm", "clip"), data.get("step"))
 
 
 def policy_seeds(run_dir: Path) -> list[int]:

@@ -202,7 +202,8 @@ class Trainer:
         mean, var, spec = self.norm.mean.cpu().numpy(), self.norm.var.cpu().numpy(), self.collect.spec
         for k, s in enumerate(self.cfg.seeds):
             save_policy(policy_path(self.run_dir, s), select_member(self.actor, k), mean[k], var[k],
-                        spec.act_low, spec.act_high, self.cfg.env, self.norm.clip, self.norm.eps, self.norm.mode)
+                        spec.act_low, spec.act_high, self.cfg.env, self.norm.clip, self.norm.eps, self.norm.mode,
+                        step=self.step)
 
     def train(self) -> int:
         """Train to ``total_steps``. Returns 0, or 128 + the signal number when SIGINT or SIGTERM
