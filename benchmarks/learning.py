@@ -128,12 +128,12 @@ SUITES = {
         "sb3-ddpg": [],
         "dan-ddpg-obs-none": ["--actor", "dan", "--algo", "ddpg", "--obs-norm", "none"],
     }),
-    # spiking actors under SAC beside MDC-SAN with TD3 at the same budget and protocol (hopper-100k's
-    # mdc-san-obs-running is that TD3 run, made before the algorithm seam), and the other log-std head
+    # spiking actors under SAC, and the other log-std head, at the budget and protocol of hopper-100k,
+    # whose mdc-san-obs-running is MDC-SAN under TD3 with today's defaults (TD3 computes the same
+    # since the algorithm seam): the report puts it beside them
     "spiking-sac-hopper-100k": Suite("Hopper-v5", 100_000, 5_000, configs={
         "mdc-san-sac": ["--actor", "mdc-san", "--algo", "sac"],
         "lif-san-sac": ["--actor", "lif-san", "--algo", "sac"],
-        "mdc-san": ["--actor", "mdc-san"],
         "mdc-san-sac-popsan": ["--actor", "mdc-san", "--algo", "sac", "--log-std", "popsan"],
     }),
 }
