@@ -245,6 +245,16 @@ def test_orderings_compare_only_runs_of_the_same_conventions(tmp_path):
     assert "mdc-san (obs_norm=clip) | dan |" not in md
 
 
+def test_runs_of_another_algorithm_are_not_set_beside_the_published_td3_numbers(tmp_path):
+    td3 = write_run(tmp_path / "td3", "Hopper-v5", "dan", [0], [(0, 10000, "100")])
+    sac = write_run(tmp_path / "sac", "Hopper-v5", "dan", [0], [(0, 10000, "900")])
+    (sac / "config.json").write_text(json.dumps({**json.loads((sac / "config.json").read_text()), "algo": "sac"}))
+    md = make_report([td3, sac], tmp_path / "out")["table_md"].read_text()
+    beside = md.split("## Beside the published numbers")[1]
+    assert "| Hopper-v5 | dan | 10k | 100.0 |" in beside and "dan (algo=sac)" not in beside
+    assert "| Hopper-v5 | dan (algo=sac) | **900.0** |" in md  # still in Table 1
+
+
 def test_the_energy_table_of_a_configuration_pools_the_seeds_of_its_folders(tmp_path):
     """Seed blocks (`mdcsan experiment --seeds-per-run`) give one energy table with every seed."""
     options = {"hidden_sizes": [3], "pop_size": 2, "out_pop_size": 2}

@@ -30,12 +30,14 @@ from ..neurons import THETA_STAR, neuron_kind
 @dataclass(frozen=True)
 class PublishedTable:
     """One published table: ``returns[actor][task family]``, with the source's own names for our
-    actors in ``names``; ``setting`` says under what protocol the numbers were made."""
+    actors in ``names``; ``setting`` says under what protocol the numbers were made, ``algo`` which
+    algorithm trained them (``mdcsan train --algo``)."""
 
     source: str
     setting: str
     names: Mapping[str, str]
     returns: Mapping[str, Mapping[str, float]]
+    algo: str = "td3"
 
 
 def _by_task(values: tuple[float, float, float, float]) -> dict[str, float]:
@@ -203,7 +205,8 @@ def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For every table row of ours (``make_report``'s rows) of a configuration as published
     (:data:`AS_PUBLISHED`) whose actor has a published number on its task (the family of its
     Gymnasium id ``env``, whatever keyword arguments made it), the row's numbers beside each
-    :data:`PUBLISHED` table's (NaN where that source has none). Keys: ``task``,
+    :data:`PUBLISHED` table's (NaN where that source has none, or trained with another algorithm
+    than the row's ``algo``, TD3 where the row does not say). Keys: ``task``,
     ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``, ``final_ci_low``,
     ``final_ci_high``, ``final_step_max``, and one per source, its :attr:`PublishedTable.source`."""
     out = []
@@ -211,7 +214,8 @@ def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if not AS_PUBLISHED.get(row["actor"], Side(row["actor"])).matches(row):
             continue
         family = task_family(row["env"])
-        published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan) for t in PUBLISHED}
+        published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan)
+                     if t.algo == row.get("algo", "td3") else math.nan for t in PUBLISHED}
         if all(math.isnan(v) for v in published.values()):
             continue
         keys = ("task", "configuration", "actor", "max_avg_return", "final_iqm", "final_ci_low", "final_ci_high",

@@ -97,7 +97,7 @@ class Run:
     label, e.g. ``"obs_norm=clip"``; empty for none), every actor option, defaults filled in, as
     JSON stores them, the MuJoCo version it trained with (empty where the record has none), and
     the task's Gymnasium id (``env``) and keyword arguments (``env_kwargs``; empty for the
-    defaults)."""
+    defaults), and the algorithm that trained it (``algo``)."""
 
     path: Path
     task: str
@@ -110,6 +110,7 @@ class Run:
     mujoco: str = ""
     env: str = ""
     env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    algo: str = "td3"
 
 
 def configuration_label(actor: str, options: Mapping[str, Any]) -> str:
@@ -172,7 +173,8 @@ def load_run(run_dir: Path, until: int | None = None) -> Run:
     return Run(run_dir, task_label(config["env"], env_kwargs), config["actor"], label, evaluations, start_steps,
                ", ".join(f"{k}={_format_option(conventions[k])}" for k in sorted(conventions)),
                {**_actor_defaults(config["actor"], options), **_plain(options)},
-               str(versions.get("mujoco", "")) if isinstance(versions, dict) else "", config["env"], env_kwargs)
+               str(versions.get("mujoco", "")) if isinstance(versions, dict) else "", config["env"], env_kwargs,
+               str(config.get("algo", defaults.algo)))
 
 
 def make_report(run_dirs: list[Path], out: Path, smooth: int = DEFAULT_SMOOTH,
@@ -423,7 +425,7 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
     area_low, area_high = iqm_bootstrap_ci(area, n_boot=N_BOOT, seed=0)
     return {
         "task": task, "env": runs[0].env, "env_kwargs": dict(runs[0].env_kwargs), "configuration": label,
-        "actor": runs[0].actor,
+        "actor": runs[0].actor, "algo": runs[0].algo,
         "max_avg_return": best["max_return"], "max_avg_step": best["step"], "max_avg_seeds": best["n_seeds"],
         "final_iqm": iqm(values), "final_ci_low": low, "final_ci_high": high,
         "after_start_iqm": iqm(area), "after_start_ci_low": area_low, "after_start_ci_high": area_high,
