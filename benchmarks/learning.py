@@ -316,7 +316,7 @@ def sb3_run(algo: str, env_id: str, seed: int, steps: int, eval_every: int, eval
 
     from mdcsan.envs import make_env
     from mdcsan.evaluate import Evaluator, summarize
-    from mdcsan.runs import EVAL_FIELDS, CsvLog, versions, write_json
+    from mdcsan.runs import EVAL_FIELDS, CsvLog, typed_command, versions, write_json
 
     torch.set_num_threads(1)
     if run_dir.exists():
@@ -327,7 +327,7 @@ def sb3_run(algo: str, env_id: str, seed: int, steps: int, eval_every: int, eval
         "env": env_id, "actor": f"sb3-{algo}", "seeds": [seed], "total_steps": steps, "eval_every": eval_every,
         "eval_episodes": eval_episodes, "start_steps": start_steps, "implementation": "stable-baselines3",
         "sb3": hyper, "versions": {**versions(), "stable_baselines3": stable_baselines3.__version__},
-        "command": sys.argv})
+        "command": ["benchmarks/learning.py", *typed_command(sys.argv, run_dir)[1:]]})
     env = make_env(env_id)
     evaluator = Evaluator(env_id, 1, eval_episodes)
     log = CsvLog(run_dir / "evaluations.csv", EVAL_FIELDS)
