@@ -206,7 +206,7 @@ def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     (:data:`AS_PUBLISHED`) whose actor has a published number on its task (the family of its
     Gymnasium id ``env``, whatever keyword arguments made it), the row's numbers beside each
     :data:`PUBLISHED` table's (NaN where that source has none, or trained with another algorithm
-    than the row's ``algo``, TD3 where the row does not say). Keys: ``task``,
+    than the row's ``algo``). Keys: ``task``,
     ``configuration``, ``actor``, ``max_avg_return``, ``final_iqm``, ``final_ci_low``,
     ``final_ci_high``, ``final_step_max``, and one per source, its :attr:`PublishedTable.source`."""
     out = []
@@ -215,7 +215,7 @@ def published_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         family = task_family(row["env"])
         published = {t.source: t.returns.get(row["actor"], {}).get(family, math.nan)
-                     if t.algo == row.get("algo", "td3") else math.nan for t in PUBLISHED}
+                     if t.algo == row["algo"] else math.nan for t in PUBLISHED}
         if all(math.isnan(v) for v in published.values()):
             continue
         keys = ("task", "configuration", "actor", "max_avg_return", "final_iqm", "final_ci_low", "final_ci_high",
