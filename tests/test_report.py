@@ -445,8 +445,15 @@ def test_curves_put_fig3s_actors_in_one_panel_and_the_rest_in_others():
         ("mdc-san: other settings", ["mdc-san (neuron=lif)"]),
         ("other actors", ["lif-san (coding=pop-det)", "ilc-san", "sb3-td3"])]
     assert report.curve_panels(["dan", "mdc-san"]) == [("Fig. 3's actors", ["dan", "mdc-san"])]
-    assert report.curve_panels(["dan (obs_norm=clip)", "sb3-td3"]) == [
-        ("dan: other settings", ["dan (obs_norm=clip)"]), ("other actors", ["sb3-td3"])]
+
+
+def test_a_small_comparison_shares_one_panel():
+    # an algorithm beside Stable-Baselines3's, one actor under two algorithms: the curves compared
+    sac = ["dan (algo=sac)", "dan (algo=sac, obs_norm=none)", "sb3-sac"]
+    assert report.curve_panels(sac) == [("all configurations", sac)]
+    spiking = ["mdc-san", "mdc-san (algo=sac)", "mdc-san (algo=sac, log_std=popsan)", "lif-san (algo=sac)"]
+    assert report.curve_panels(spiking) == [("all configurations", spiking)]
+    assert len(report.curve_panels([*spiking, "dan"])) == 3
 
 
 def test_an_energy_file_is_named_by_its_configuration_without_a_stray_underscore(tmp_path):

@@ -84,6 +84,10 @@ TABLE_COLUMNS = (
 #: of a task's curves; the panels after it draw them again, dashed, for reference.
 FIG3_CONFIGURATIONS = ("dan", "pop-dan", "mdc-san")
 
+#: The most configurations whose curves share one panel: a small comparison (an algorithm against
+#: Stable-Baselines3's, one actor under two algorithms) reads best on one set of axes.
+ONE_PANEL = 4
+
 #: Columns of ``rates_TASK.csv``: each spiking configuration's firing rate per layer (spikes per
 #: neuron and timestep) at each evaluation step, averaged over the seeds evaluated there.
 RATE_COLUMNS = ("task", "configuration", "layer", "step", "rate_mean", "rate_std", "n_seeds")
@@ -438,10 +442,13 @@ def _table_row(task: str, label: str, runs: list[Run]) -> dict[str, Any]:
 
 
 def curve_panels(labels: list[str]) -> list[tuple[str, list[str]]]:
-    """A task's curves as panels ``(title, labels)``: Fig. 3's configurations present
-    (:data:`FIG3_CONFIGURATIONS`), then each of their actors' other configurations, then the other
-    actors' together; one panel where there is only one group."""
+    """A task's curves as panels ``(title, labels)``: one panel for a comparison of at most
+    :data:`ONE_PANEL` configurations (titled "Fig. 3's actors" where they all are, else "all
+    configurations"); for more, Fig. 3's configurations present (:data:`FIG3_CONFIGURATIONS`),
+    then each of their actors' other configurations, then the other actors' together."""
     fig3 = [label for label in labels if label in FIG3_CONFIGURATIONS]
+    if len(labels) <= ONE_PANEL:
+        return [("Fig. 3's actors" if len(fig3) == len(labels) else "all configurations", labels)]
     groups: dict[str, list[str]] = {}
     for label in labels:
         if label not in fig3:
@@ -510,7 +517,7 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
                colours: dict[str, Any], width: int, path: Path) -> Path:
     """One panel per ``(title, labels)`` of ``panels``, sharing their axes; in every panel after a
     first of Fig. 3's actors, those configurations again as dashed lines without a band. One
-    panel is titled by the task (and its title unless it is Fig. 3's actors), several by theirs."""
+    panel is titled by the task, several by theirs under the task."""
     fig3 = panels[0][1] if panels[0][0] == "Fig. 3's actors" and len(panels) > 1 else []
     ncols = 1 if len(panels) == 1 else 2
     nrows = -(-len(panels) // ncols)
@@ -524,7 +531,7 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
         if len(panels) > 1:
             ax.set_title(title, fontsize=10)
         else:
-            ax.set_title(task if title == "Fig. 3's actors" else f"{task}: {title}")
+            ax.set_title(task)
         ax.set_xlabel("environment steps")
         if k % ncols == 0:
             ax.set_ylabel("evaluation return (mean over episodes)")
