@@ -517,7 +517,8 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
                colours: dict[str, Any], width: int, path: Path) -> Path:
     """One panel per ``(title, labels)`` of ``panels``, sharing their axes; in every panel after a
     first of Fig. 3's actors, those configurations again as dashed lines without a band. One
-    panel is titled by the task, several by theirs under the task."""
+    panel is titled by the task (and its title, unless it is Fig. 3's actors or all
+    configurations), several by theirs under the task."""
     fig3 = panels[0][1] if panels[0][0] == "Fig. 3's actors" and len(panels) > 1 else []
     ncols = 1 if len(panels) == 1 else 2
     nrows = -(-len(panels) // ncols)
@@ -531,7 +532,7 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
         if len(panels) > 1:
             ax.set_title(title, fontsize=10)
         else:
-            ax.set_title(task)
+            ax.set_title(task if title in ("Fig. 3's actors", "all configurations") else f"{task}: {title}")
         ax.set_xlabel("environment steps")
         if k % ncols == 0:
             ax.set_ylabel("evaluation return (mean over episodes)")
