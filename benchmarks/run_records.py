@@ -3,11 +3,13 @@ the results READMEs hold (``tests/test_results.py`` checks them against the reco
 
     python benchmarks/run_records.py cells results/paper-main-300k/*-v5_*
     python benchmarks/run_records.py mujoco results/paper-main-300k/report/improvement.csv
+    python benchmarks/run_records.py policies results
 
 ``cells``: one row per run folder, in the order given: its seeds, precision, worker processes (the
 seeds of each), resumptions (``resume_commands``) and MuJoCo and PyTorch versions. ``mujoco``: for
 each pair of configurations that ``mdcsan report`` compares (its ``improvement.csv``), the MuJoCo
-versions of the two sides on each task.
+versions of the two sides on each task. ``policies``: every run folder under a folder that keeps its
+policies (``policies/seed_K.pt``), one line per top folder, one-seed folders of a cell as a range.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 from pathlib import Path
 
 
@@ -59,13 +62,46 @@ def mujoco_table(improvement_csv: Path) -> str:
     return "\n".join(lines)
 
 
+def with_policies(root: Path) -> str:
+    """A Markdown list of the run folders under ``root`` that keep policies: per folder directly
+    under ``root``, the paths of those folders inside it; one-seed folders ``NAME_seedA`` to
+    ``NAME_seedB`` of consecutive seeds shown as one range, `NAME_seedA` ... `_seedB`."""
+    found: dict[str, list[str]] = {}
+    for policies in sorted(Path(root).glob("**/policies")):
+        if policies.is_dir() and (policies.parent / "config.json").is_file():
+            top, *inside = policies.parent.relative_to(root).parts
+            found.setdefault(top, []).append("/".join(inside) or ".")
+    lines = []
+    for top, paths in found.items():
+        entries: list[list] = []  # [path] or [NAME_seed, first seed, last seed]
+        for path in paths:
+            one_seed = re.fullmatch(r"(.*_seed)(\d+)", path)
+            last = entries[-1] if entries else []
+            if one_seed is None:
+                entries.append([path])
+            elif len(last) == 3 and last[0] == one_seed[1] and last[2] == int(one_seed[2]) - 1:
+                last[2] = int(one_seed[2])
+            else:
+                entries.append([one_seed[1], int(one_seed[2]), int(one_seed[2])])
+        shown = [f"`{e[0]}`" if len(e) == 1 else f"`{e[0]}{e[1]}`" if e[1] == e[2] else
+                 f"`{e[0]}{e[1]}` ... `_seed{e[2]}`" for e in entries]
+        lines.append(f"- `{top}/`: " + ", ".join(shown))
+    return "\n".join(lines)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="table", required=True)
     sub.add_parser("cells", help="one row per run folder").add_argument("runs", nargs="+", type=Path)
     sub.add_parser("mujoco", help="MuJoCo versions of compared pairs").add_argument("improvement", type=Path)
+    sub.add_parser("policies", help="run folders that keep their policies").add_argument("root", type=Path)
     args = p.parse_args()
-    print(cells_table(args.runs) if args.table == "cells" else mujoco_table(args.improvement))
+    if args.table == "cells":
+        print(cells_table(args.runs))
+    elif args.table == "mujoco":
+        print(mujoco_table(args.improvement))
+    else:
+        print(with_policies(args.root))
     return 0
 
 

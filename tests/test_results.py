@@ -145,3 +145,18 @@ def test_the_mujoco_versions_of_compared_pairs_are_the_reports():
     improvement = RESULTS / "paper-main-300k" / "report" / "improvement.csv"
     table = run_records("mujoco", str(improvement.relative_to(ROOT)))
     assert table in (RESULTS / "README.md").read_text()
+
+
+def test_the_folders_said_to_have_policies_are_those_that_have_them():
+    listing = run_records("policies", "results")
+    assert "`paper-main-300k/`" in listing
+    assert listing in (RESULTS / "README.md").read_text(), \
+        "results/README.md lacks `python benchmarks/run_records.py policies results`'s list"
+
+
+def test_the_policies_list_names_each_folder_with_policies_and_joins_seed_ranges(tmp_path):
+    for name in ("a_seed0", "a_seed1", "a_seed3", "b_seeds0-2", "no-policies"):
+        folder = tmp_path / "top" / name
+        (folder / ("policies" if name != "no-policies" else "replay")).mkdir(parents=True)
+        (folder / "config.json").write_text("{}")
+    assert run_records("policies", str(tmp_path)) == "- `top/`: `a_seed0` ... `_seed1`, `a_seed3`, `b_seeds0-2`"
