@@ -1,7 +1,8 @@
 """The committed results (``results/``) as a reviewer reads them: no record names a path of the
 machine that made it, the reproduction's run folders are named as ``mdcsan experiment`` names
-them, every record of ``mdcsan train`` holds its full settings, and the READMEs' tables of how each
-cell trained are what the records say (``benchmarks/run_records.py``)."""
+them, every record of ``mdcsan train`` holds its full settings, the READMEs' tables of how each
+cell trained and which folders keep policies are what the records say
+(``benchmarks/run_records.py``), and every committed report's tables have today's columns."""
 
 from __future__ import annotations
 
@@ -160,3 +161,21 @@ def test_the_policies_list_names_each_folder_with_policies_and_joins_seed_ranges
         (folder / ("policies" if name != "no-policies" else "replay")).mkdir(parents=True)
         (folder / "config.json").write_text("{}")
     assert run_records("policies", str(tmp_path)) == "- `top/`: `a_seed0` ... `_seed1`, `a_seed3`, `b_seeds0-2`"
+
+
+def test_every_committed_reports_tables_have_the_columns_mdcsan_report_writes_today():
+    from mdcsan.analysis.aggregate import IMPROVEMENT_COLUMNS
+    from mdcsan.analysis.energy import TABLE_FIELDS
+    from mdcsan.analysis.report import RATE_COLUMNS, TABLE_COLUMNS
+
+    reports = sorted({f.parent for f in committed_files(RESULTS) if f.name == "table.md"})
+    assert len(reports) >= 5
+    columns = {"table.csv": TABLE_COLUMNS, "improvement.csv": IMPROVEMENT_COLUMNS,
+               "energy_*.csv": TABLE_FIELDS, "rates_*.csv": RATE_COLUMNS}
+    for report in reports:
+        assert (report / "table.csv").is_file(), f"{report.relative_to(ROOT)} lacks table.csv"
+        for pattern, wanted in columns.items():
+            for table in sorted(report.glob(pattern)):
+                header = table.read_text().split("\n", 1)[0].split(",")
+                assert header == list(wanted), \
+                    f"{table.relative_to(ROOT)} has other columns than mdcsan report writes: regenerate its report"
