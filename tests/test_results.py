@@ -16,6 +16,9 @@ from pathlib import Path
 import pytest
 
 from mdcsan.actors import ACTORS, default_options, recorded_options
+from mdcsan.analysis.aggregate import IMPROVEMENT_COLUMNS
+from mdcsan.analysis.energy import TABLE_FIELDS
+from mdcsan.analysis.report import RATE_COLUMNS, TABLE_COLUMNS
 from mdcsan.config import SETTINGS, from_record
 from mdcsan.experiment.grid import block_name, run_name, theta_id
 
@@ -164,10 +167,6 @@ def test_the_policies_list_names_each_folder_with_policies_and_joins_seed_ranges
 
 
 def test_every_committed_reports_tables_have_the_columns_mdcsan_report_writes_today():
-    from mdcsan.analysis.aggregate import IMPROVEMENT_COLUMNS
-    from mdcsan.analysis.energy import TABLE_FIELDS
-    from mdcsan.analysis.report import RATE_COLUMNS, TABLE_COLUMNS
-
     reports = sorted({f.parent for f in committed_files(RESULTS) if f.name == "table.md"})
     assert len(reports) >= 5
     columns = {"table.csv": TABLE_COLUMNS, "improvement.csv": IMPROVEMENT_COLUMNS,
