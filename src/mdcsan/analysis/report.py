@@ -87,6 +87,9 @@ FIG3_CONFIGURATIONS = ("dan", "pop-dan", "mdc-san")
 #: The most configurations whose curves share one panel: a small comparison (an algorithm against
 #: Stable-Baselines3's, one actor under two algorithms) reads best on one set of axes.
 ONE_PANEL = 4
+#: The titles of a curve panel of Fig. 3's configurations, and of one holding every configuration:
+#: a figure of that one panel is titled by its task alone.
+FIG3_PANEL, ALL_PANEL = "Fig. 3's actors", "all configurations"
 
 #: Columns of ``rates_TASK.csv``: each spiking configuration's firing rate per layer (spikes per
 #: neuron and timestep) at each evaluation step, averaged over the seeds evaluated there.
@@ -448,14 +451,14 @@ def curve_panels(labels: list[str]) -> list[tuple[str, list[str]]]:
     then each of their actors' other configurations, then the other actors' together."""
     fig3 = [label for label in labels if label in FIG3_CONFIGURATIONS]
     if len(labels) <= ONE_PANEL:
-        return [("Fig. 3's actors" if len(fig3) == len(labels) else "all configurations", labels)]
+        return [(FIG3_PANEL if len(fig3) == len(labels) else ALL_PANEL, labels)]
     groups: dict[str, list[str]] = {}
     for label in labels:
         if label not in fig3:
             actor = label.split(" ", 1)[0]
             groups.setdefault(f"{actor}: other settings" if actor in FIG3_CONFIGURATIONS else "other actors",
                               []).append(label)
-    panels = ([("Fig. 3's actors", fig3)] if fig3 else []) + sorted(
+    panels = ([(FIG3_PANEL, fig3)] if fig3 else []) + sorted(
         groups.items(), key=lambda kv: (kv[0] == "other actors", _configuration_order(kv[1][0])))
     return panels
 
@@ -519,7 +522,7 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
     first of Fig. 3's actors, those configurations again as dashed lines without a band. One
     panel is titled by the task (and its title, unless it is Fig. 3's actors or all
     configurations), several by theirs under the task."""
-    fig3 = panels[0][1] if panels[0][0] == "Fig. 3's actors" and len(panels) > 1 else []
+    fig3 = panels[0][1] if panels[0][0] == FIG3_PANEL and len(panels) > 1 else []
     ncols = 1 if len(panels) == 1 else 2
     nrows = -(-len(panels) // ncols)
     fig = Figure(figsize=(7.0 * ncols, 4.5 if nrows == 1 else 4.0 * nrows), dpi=120)
@@ -532,7 +535,7 @@ def _plot_task(task: str, panels: list[tuple[str, list[str]]], groups: dict[str,
         if len(panels) > 1:
             ax.set_title(title, fontsize=10)
         else:
-            ax.set_title(task if title in ("Fig. 3's actors", "all configurations") else f"{task}: {title}")
+            ax.set_title(task if title in (FIG3_PANEL, ALL_PANEL) else f"{task}: {title}")
         ax.set_xlabel("environment steps")
         if k % ncols == 0:
             ax.set_ylabel("evaluation return (mean over episodes)")
